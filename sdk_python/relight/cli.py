@@ -1,0 +1,89 @@
+"""The ``relight`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .codes import render_rules_markdown
+from .errors import RelightError
+
+__all__ = ["main"]
+
+
+def _cmd_validate(a: argparse.Namespace) -> int:
+    from .validate import validate
+
+    rep = validate(a.path)
+    if a.json:
+        print(rep.to_json())
+    else:
+        print(rep.to_text())
+    return 0 if rep.ok else 1
+
+
+def _cmd_info(a: argparse.Namespace) -> int:
+    from .info import bundle_info, format_info
+    from .reader import open_bundle
+
+    d = bundle_info(open_bundle(a.path))
+    print(json.dumps(d, indent=2) if a.json else format_info(d))
+    return 0
+
+
+def _cmd_pack(a: argparse.Namespace) -> int:
+    from .package import pack
+
+    out = pack(a.dir, a.output)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.3f} MB)")
+    return 0
+
+
+def _cmd_rules(a: argparse.Namespace) -> int:
+    print(render_rules_markdown(), end="")
+    return 0
+
+
+def _cmd_demo(a: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    run_demo(Path(a.output), size=a.size)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="relight", description="Relight Bundle SDK: re-shade pre-rendered images.")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    v = sub.add_parser("validate", help="check a bundle against every rule of the spec (exit 1 on errors)")
+    v.add_argument("path", help="bundle directory, its bundle.usda, or a .usdz")
+    v.add_argument("--json", action="store_true", help="machine-readable report")
+    v.set_defaults(fn=_cmd_validate)
+    i = sub.add_parser("info", help="resolution, lights, samples, surfaces and bytes per part")
+    i.add_argument("path")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(fn=_cmd_info)
+    k = sub.add_parser("pack", help="package a bundle directory as one .usdz")
+    k.add_argument("dir")
+    k.add_argument("-o", "--output", required=True, help="output .usdz path")
+    k.set_defaults(fn=_cmd_pack)
+    r = sub.add_parser("rules", help="print the rule/issue-code registry as Markdown")
+    r.set_defaults(fn=_cmd_rules)
+    d = sub.add_parser("demo", help="build the built-in synthetic demo bundle, validate, pack and preview it")
+    d.add_argument("-o", "--output", default="out/demo", help="output folder (default out/demo)")
+    d.add_argument("--size", choices=("tiny", "small"), default="tiny", help="tiny: 96x128, small: 202x270 with 2x2 SS")
+    d.set_defaults(fn=_cmd_demo)
+    a = p.parse_args(argv)
+    try:
+        return int(a.fn(a))
+    except RelightError as e:
+        print(f"relight {a.cmd}: {e}", file=sys.stderr)
+        return 1
+    except (FileExistsError, ValueError) as e:
+        print(f"relight {a.cmd}: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,160 @@
+"""Write a Relight Bundle atomically.
+
+Everything is written into a temporary sibling directory, the manifest last, then renamed into
+place: a killed process leaves at most a ``.NAME.partial-*`` directory without a manifest, which
+never validates, and never a half-written bundle under the requested name.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .format import (
+    BEAUTY_FILE, GEOMETRY_CHANNELS, GEOMETRY_FILE, ID_CHANNEL, MANIFEST_NAME, PAGE_TABLE_FILE,
+    SPEC_VERSION, UV_CHANNELS, UV_FILE, WORD_CHANNEL, class_channel, page_channel, pool_file,
+)
+from .exrio import write_exr
+from .manifest import asset_path_problem, write_manifest
+from .model import BundleData, Manifest
+
+__all__ = ["write_bundle", "features_of"]
+
+_NP = {"float": np.float32, "half": np.float16}
+
+
+def features_of(data: BundleData) -> list[str]:
+    """The feature list a bundle must declare for what ``data`` uses."""
+    f = {"visibility:paged"}
+    f |= {f"light:{l.shape}" for l in data.lights}
+    if data.beauty is not None and data.base_look is not None:
+        f.add("composite:delta")
+    if "half" in data.precision.values() or (data.beauty is not None and data.beauty.dtype == np.float16):
+        f.add("precision:half")
+    if data.ss_geometry != data.ss_uv:
+        f.add("gbuffer:splitSS")
+    look_surfaces = (data.base_look or {}).get("surfaces", {}) or {}
+    if any(s.normal_map for s in data.surfaces) or any(v.get("normalMap") for v in look_surfaces.values()):
+        f.add("maps:normal")
+    if any(s.height_map for s in data.surfaces) or any(v.get("heightMap") for v in look_surfaces.values()):
+        f.add("maps:height")
+    return sorted(f)
+
+
+def _check(data: BundleData) -> None:
+    w, h = data.resolution
+    sg, su = data.ss_geometry, data.ss_uv
+    g, u = data.geometry, data.uv
+    for name, a, shape in (
+        ("geometry.P", g.P, (h * sg, w * sg, 3)), ("geometry.N", g.N, (h * sg, w * sg, 3)),
+        ("geometry.T", g.T, (h * sg, w * sg, 3)), ("geometry.surface_id", g.surface_id, (h * sg, w * sg)),
+        ("uv.uv", u.uv, (h * su, w * su, 2)), ("uv.surface_id", u.surface_id, (h * su, w * su)),
+    ):
+        if tuple(a.shape) != shape:
+            raise ValueError(f"{name} has shape {tuple(a.shape)}, expected {shape} for resolution {w}x{h}")
+    if len(data.visibility) != len(data.lights):
+        raise ValueError(f"{len(data.visibility)} visibility entries for {len(data.lights)} lights")
+    for i, l in enumerate(data.lights):
+        if l.index != i:
+            raise ValueError(f"light {l.name!r} has index {l.index}, expected {i} (lights in index order)")
+    for rel in data.maps:
+        if asset_path_problem(rel):
+            raise ValueError(f"map path {rel!r} must be relative and inside the bundle")
+    if data.beauty is not None and tuple(data.beauty.shape) != (h, w, 3):
+        raise ValueError(f"beauty has shape {tuple(data.beauty.shape)}, expected {(h, w, 3)}")
+
+
+def write_bundle(path: str | os.PathLike, data: BundleData, overwrite: bool = False) -> Path:
+    """Write ``data`` as a bundle directory at ``path`` (atomically). Returns the path.
+
+    Raises ValueError for inconsistent data and FileExistsError when ``path`` exists and
+    ``overwrite`` is False.
+    """
+    _check(data)
+    dest = Path(path)
+    if dest.exists() and not overwrite:
+        raise FileExistsError(f"{dest} exists; pass overwrite=True (CLI: --force) to replace it")
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.partial-", dir=dest.parent))
+    try:
+        _write_parts(tmp, data)
+        if dest.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old-", dir=dest.parent))
+            os.rename(dest, old / "b")
+            os.rename(tmp, dest)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, dest)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return dest
+
+
+def _write_parts(root: Path, data: BundleData) -> None:
+    w, h = data.resolution
+    (root / "gbuffer").mkdir()
+    (root / "visibility").mkdir()
+    g = data.geometry
+    chans: dict[str, np.ndarray] = {}
+    for key, arr in (("position", g.P), ("normal", g.N), ("tangent", g.T)):
+        dt = _NP[data.precision.get(key, "float")]
+        for c, name in enumerate(GEOMETRY_CHANNELS[key]):
+            chans[name] = np.asarray(arr[..., c], dtype=dt)
+    chans[ID_CHANNEL] = np.asarray(g.surface_id, dtype=np.uint32)
+    write_exr(root / GEOMETRY_FILE, chans, {"relight:part": "geometry"})
+    u = data.uv
+    if data.precision.get("uv", "float") != "float":
+        raise ValueError("UV must be stored as float (spec rule RB-GB-010)")
+    write_exr(root / UV_FILE, {
+        UV_CHANNELS[0]: np.asarray(u.uv[..., 0], np.float32),
+        UV_CHANNELS[1]: np.asarray(u.uv[..., 1], np.float32),
+        ID_CHANNEL: np.asarray(u.surface_id, np.uint32),
+    }, {"relight:part": "uv"})
+
+    p = data.page_size
+    pages_x, pages_y = -(-w * data.ss_geometry // p), -(-h * data.ss_geometry // p)
+    table: dict[str, np.ndarray] = {}
+    pools: dict[int, str] = {}
+    mixed: dict[int, int] = {}
+    for light, vis in zip(data.lights, data.visibility):
+        if vis.page_class.shape != (pages_y, pages_x):
+            raise ValueError(f"light {light.name!r}: page table {vis.page_class.shape}, expected {(pages_y, pages_x)}")
+        table[class_channel(light.index)] = vis.page_class.astype(np.uint32)
+        table[page_channel(light.index)] = vis.page_index.astype(np.uint32)
+        n = int(vis.pool.shape[0])
+        mixed[light.index] = n
+        if n:
+            if vis.pool.shape[1:] != (p, p, light.num_words):
+                raise ValueError(f"light {light.name!r}: pool pages {vis.pool.shape[1:]}, expected {(p, p, light.num_words)}")
+            flat = vis.pool.reshape(n * p, p, light.num_words)
+            rel = pool_file(light.index)
+            write_exr(root / rel, {WORD_CHANNEL(k): np.ascontiguousarray(flat[..., k]) for k in range(light.num_words)},
+                      {"relight:part": "pool", "relight:light": light.name})
+            pools[light.index] = rel
+    write_exr(root / PAGE_TABLE_FILE, table, {"relight:part": "pageTable"})
+
+    files = {"geometry": GEOMETRY_FILE, "uv": UV_FILE, "pageTable": PAGE_TABLE_FILE}
+    if data.beauty is not None:
+        (root / "beauty").mkdir()
+        dt = np.float16 if data.beauty.dtype == np.float16 else np.float32
+        write_exr(root / BEAUTY_FILE, {c: np.asarray(data.beauty[..., i], dt) for i, c in enumerate("RGB")},
+                  {"relight:part": "beauty"})
+        files["beauty"] = BEAUTY_FILE
+    for rel, blob in data.maps.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_bytes(blob)
+
+    man = Manifest(
+        spec_version=SPEC_VERSION, features=features_of(data), resolution=(w, h),
+        ss_geometry=data.ss_geometry, ss_uv=data.ss_uv, page_size=p, precision=dict(data.precision),
+        files=files, camera=data.camera, lights=data.lights, surfaces=data.surfaces,
+        meters_per_unit=data.meters_per_unit, up_axis=data.up_axis, light_pool_files=pools, mixed_pages=mixed,
+    )
+    # The manifest goes last: without it the temporary directory is not a bundle at all.
+    write_manifest(str(root / MANIFEST_NAME), man, json.loads(json.dumps(data.base_look)) if data.base_look else None)
