@@ -2,7 +2,8 @@
 
 from .codes import RULES, Severity
 from .errors import Finding, Location, RelightError, Report
-from .format import SPEC_VERSION
+from .features import require_features
+from .format import FEATURES, SPEC_VERSION
 from .info import bundle_info
 from .look import ResolvedLook, load_look
 from .model import (
@@ -17,7 +18,7 @@ from .writer import write_bundle
 __version__ = "0.1.0"
 
 __all__ = [
-    "SPEC_VERSION", "RULES", "Severity", "Finding", "Location", "RelightError", "Report",
+    "SPEC_VERSION", "FEATURES", "require_features", "RULES", "Severity", "Finding", "Location", "RelightError", "Report",
     "Bundle", "open_bundle", "validate", "write_bundle", "pack", "bundle_info", "load_look",
     "ResolvedLook", "BundleData", "Camera", "Light", "Surface", "Material", "Manifest",
     "GeometryBuffer", "UVBuffer", "LightVisibility", "PageBuilder", "pack_bits", "unpack_bits",

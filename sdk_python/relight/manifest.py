@@ -181,15 +181,29 @@ def _similarity_scale(m: np.ndarray) -> tuple[float | None, str]:
     return float(s), ""
 
 
+def _safe_message(e: BaseException) -> str:
+    """A one-line message from any exception; pxr's can fail to stringify on non-UTF-8 input."""
+    try:
+        text = str(e).strip()
+    except Exception:
+        text = ""
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    return (lines[-1] if lines else type(e).__name__)[:500]
+
+
 def parse_manifest(path: str) -> tuple[Manifest | None, dict | None, list[Finding]]:
     """Open bundle.usda (or a .usdz) with USD and read it. Returns (manifest or None, base look dict
     or None, findings). The manifest is None only when nothing usable could be read."""
     P = _Parse()
     try:
-        stage = Usd.Stage.Open(str(path), load=Usd.Stage.LoadAll)
-    except Exception as e:  # pxr raises Tf.ErrorException for unparsable layers
-        P.add("RB-PKG-001", detail=str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__)
+        return _parse_manifest(path, P)
+    except Exception as e:  # pxr raises Tf.ErrorException (and others) on corrupt input
+        P.add("RB-PKG-001", detail=_safe_message(e))
         return None, None, P.findings
+
+
+def _parse_manifest(path: str, P: _Parse) -> tuple[Manifest | None, dict | None, list[Finding]]:
+    stage = Usd.Stage.Open(str(path), load=Usd.Stage.LoadAll)
     if stage is None:
         P.add("RB-PKG-001", detail="USD could not open the file")
         return None, None, P.findings
@@ -406,7 +420,7 @@ def _parse_lights(stage: Usd.Stage, P: _Parse) -> tuple[list[Light], dict[int, s
         bad = ~np.all(np.isfinite(samples), axis=1)
         if bad.any():
             k = int(np.argmax(bad))
-            P.add("RB-SMP-003", loc, index=k, found=tuple(samples[k]))
+            P.add("RB-SMP-003", loc, index=k, found=tuple(float(v) for v in samples[k]))
         else:
             _check_samples_inside(light, loc, P)
         vis = _attr(prim, "relight:visibility")

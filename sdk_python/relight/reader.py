@@ -126,6 +126,12 @@ def open_bundle(path: str | os.PathLike, memory_limit: int = DEFAULT_MEMORY_LIMI
     if man is None:  # parse reports an error whenever it returns no manifest; this guards that promise
         raise RelightError("RB-PKG-001", Location(file=str(path)), detail="manifest unreadable")
     check_memory(man, memory_limit, _Ctx(True, []))
+    if base_look is not None:
+        from .look import check_look  # cheap: schema and names only, no file access
+
+        found = check_look(base_look, man, "bundle.usda#baseLook")
+        if found:
+            raise RelightError.from_finding(found[0])
     return Bundle(source, man, base_look, memory_limit)
 
 
@@ -158,7 +164,7 @@ def _header(b: Bundle, key: str, ctx: _Ctx) -> tuple[str, ExrHeader] | None:
         return None
     try:
         return rel, parse_header(b.source.head(rel))
-    except ExrFormatError as e:
+    except (ExrFormatError, OSError) as e:
         ctx.add("RB-PKG-005", Location(file=rel), path=rel, detail=str(e))
         return None
 
@@ -169,7 +175,7 @@ def _decode(b: Bundle, rel: str, hdr: ExrHeader, ctx: _Ctx) -> dict[str, np.ndar
         return None
     try:
         return read_channels(b.source.read(rel), hdr)
-    except ExrFormatError as e:
+    except (ExrFormatError, OSError) as e:
         ctx.add("RB-PKG-005", Location(file=rel), path=rel, detail=str(e))
         return None
 

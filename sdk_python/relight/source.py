@@ -87,7 +87,10 @@ class UsdzSource(Source):
     def read(self, rel: str) -> bytes:
         if rel not in self._names:
             raise FileNotFoundError(rel)
-        return self._zip.read(rel)
+        try:
+            return self._zip.read(rel)
+        except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, EOFError, OSError) as e:
+            raise OSError(f"corrupt package member {rel!r}: {e}") from e
 
     def size(self, rel: str) -> int:
         return self._names[rel].file_size

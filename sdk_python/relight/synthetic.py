@@ -50,6 +50,7 @@ __all__ = [
     "SHADOW_RAY_OFFSET",
     "SURFACE_NAMES",
     "TILE_MAP_PATH",
+    "BASE_LOOK_MAP_PREFIX",
 ]
 
 # ----------------------------------------------------------------------------------------------
@@ -73,6 +74,10 @@ UV_METRES = 1.2  #: metres per UV unit on every re-shadable surface
 SHADOW_RAY_OFFSET = 1e-4 * ROOM_HEIGHT
 SURFACE_NAMES = {1: "Floor", 2: "BackWall", 3: "LeftWall", 4: "RightWall"}
 TILE_MAP_PATH = "maps/tiles.png"  #: bundle-relative path of the tile normal map
+#: Prefix of the map paths in ``base_look``: the design stores the base look as beauty/base_look.json
+#: and makes look paths relative to the look file's folder, hence "../maps/tiles.png". (A base look
+#: embedded in bundle.usda with bundle-relative paths would need "" here.)
+BASE_LOOK_MAP_PREFIX = "../"
 
 _CAMERA_POS = np.array([0.0, 1.45, -0.05])
 _CAMERA_PITCH_DEG = -12.0  # looking slightly down
@@ -93,7 +98,7 @@ _PRIM_CEILING = 5
 _PRIM_CABINET = 6
 _AMBIENT = 0.03
 _TOL = 1e-9  # inclusive tolerance on rectangle bounds so primary rays do not slip through edges
-_RAYS_PER_CHUNK = 1 << 19  # bounded memory: shadow / shading work arrays are ~ this many rays
+_RAYS_PER_CHUNK = 1 << 18  # bounded memory: shadow / shading work arrays are ~ this many rays
 
 _WALL_MATERIAL = Material(base_color=(0.78, 0.79, 0.80), reflectivity=0.6, r0=0.04, shininess=300.0)
 _FLOOR_MATERIAL = Material(base_color=(0.56, 0.52, 0.46), reflectivity=0.3, r0=0.04, shininess=40.0)
@@ -768,7 +773,7 @@ def make_room(
                     "r0": float(s_.material.r0),
                     "shininess": float(s_.material.shininess),
                     # the look file is beauty/base_look.json: its paths are relative to beauty/
-                    "normalMap": None if s_.normal_map is None else "../" + s_.normal_map,
+                    "normalMap": None if s_.normal_map is None else BASE_LOOK_MAP_PREFIX + s_.normal_map,
                     "heightMap": None,
                 }
                 for s_ in surfaces

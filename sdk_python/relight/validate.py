@@ -30,6 +30,9 @@ from .visibility import unpack_bits
 
 __all__ = ["validate", "USDZ_ALIGNMENT"]
 
+#: Manifest errors that leave the part sizes undefined; the part checks are skipped after them.
+_STRUCTURAL = frozenset({"RB-CAM-003", "RB-GB-003", "RB-VIS-008", "RB-MAN-003"})
+
 #: USDZ requires every member's data to start at a multiple of 64 bytes (so it can be mapped).
 USDZ_ALIGNMENT = 64
 
@@ -53,8 +56,8 @@ def validate(path: str | os.PathLike, memory_limit: int = DEFAULT_MEMORY_LIMIT) 
         rep.add("RB-PKG-001", Location(file=MANIFEST_NAME), detail=f"{type(e).__name__}: {e}")
         return rep
     rep.findings += found
-    if man is None:
-        return rep
+    if man is None or any(f.code in _STRUCTURAL for f in found):
+        return rep  # sizes or factors unusable: nothing below could be checked meaningfully
     ctx = _Ctx(False, rep.findings)
     check_memory(man, memory_limit, ctx)
     if any(f.code == "RB-MEM-001" for f in rep.findings):
@@ -299,5 +302,5 @@ def _check_looks(b: Bundle, rep: Report) -> None:
                 load_normal_map(data, rel)
             else:
                 load_height_map(data, rel, scale)
-        except MapError as e:
+        except (MapError, OSError) as e:
             rep.add("RB-LOOK-003", Location(file=rel), path=rel, detail=str(e))
