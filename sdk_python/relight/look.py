@@ -102,6 +102,8 @@ def resolve_look(doc: dict | None, man: Manifest, base_dir: str | None, where: s
                 sl.normal_map = os.path.normpath(os.path.join(base_dir, nm)) if nm else None
                 sl.height_map = os.path.normpath(os.path.join(base_dir, hm)) if hm else None
                 sl.in_bundle = False
+        if sl.normal_map and sl.height_map:  # checked on the merged binding (spec/look.md)
+            raise RelightError("RB-LOOK-004", Location(file=where, pointer=f"/surfaces/{s.name}"), name=s.name)
         sl.height_scale = float(d.get("heightScale", sl.height_scale))
         uvt = d.get("uvTransform") or {}
         sl.uv_scale = tuple(uvt.get("scale", (1.0, 1.0)))

@@ -470,11 +470,15 @@ def _parse_surfaces(stage: Usd.Stage, P: _Parse) -> list[Surface]:
             continue
         mat = Material()
         bc = _attr(prim, "relight:baseColor")
-        if bc is not None:
+        if bc is None or len(bc) != 3:
+            P.add("RB-MAN-003", loc, field="relight:baseColor", detail="missing or not color3f")
+        else:
             mat.base_color = tuple(float(c) for c in bc)
         for key, attr in (("reflectivity", "relight:reflectivity"), ("r0", "relight:r0"), ("shininess", "relight:shininess")):
             v = _attr(prim, attr)
-            if v is not None:
+            if not isinstance(v, (int, float)) or isinstance(v, bool):
+                P.add("RB-MAN-003", loc, field=attr, detail="missing or not float")
+            else:
                 setattr(mat, key, float(v))
         if not _finite(*mat.base_color) or min(mat.base_color) < 0:
             P.add("RB-SRF-004", loc, field="baseColor", found=mat.base_color)

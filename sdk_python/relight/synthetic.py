@@ -74,10 +74,9 @@ UV_METRES = 1.2  #: metres per UV unit on every re-shadable surface
 SHADOW_RAY_OFFSET = 1e-4 * ROOM_HEIGHT
 SURFACE_NAMES = {1: "Floor", 2: "BackWall", 3: "LeftWall", 4: "RightWall"}
 TILE_MAP_PATH = "maps/tiles.png"  #: bundle-relative path of the tile normal map
-#: Prefix of the map paths in ``base_look``: the design stores the base look as beauty/base_look.json
-#: and makes look paths relative to the look file's folder, hence "../maps/tiles.png". (A base look
-#: embedded in bundle.usda with bundle-relative paths would need "" here.)
-BASE_LOOK_MAP_PREFIX = "../"
+#: Prefix of the map paths in ``base_look``: the base look is embedded in bundle.usda and its map
+#: paths are bundle-root-relative (spec/bundle.md), so none.
+BASE_LOOK_MAP_PREFIX = ""
 
 _CAMERA_POS = np.array([0.0, 1.45, -0.05])
 _CAMERA_PITCH_DEG = -12.0  # looking slightly down
@@ -604,8 +603,9 @@ def make_room(
     direct light of the contract's shading equations for the default materials (normal map sampled
     bilinearly with repeat wrap, paged visibility), plus a constant ambient 0.03 * baseColor on every
     hit including the ceiling and cabinet, which get their own unshadowed Lambert direct light;
-    box-filtered to pixels. So beauty - direct(base_look) is exactly the constant ambient (plus the
-    non-re-shadable pixels), up to the G-buffers' storage precision.
+    box-filtered to pixels. At covered shading subsamples, beauty - direct(base_look) is therefore
+    exactly the ambient term, up to the G-buffers' storage precision; uncovered ones (ceiling,
+    cabinet, and surface-id mismatches between the two buffers at split SS) keep their full shading.
     """
     for nm, v in (("width", width), ("height", height), ("ss_geometry", ss_geometry), ("ss_uv", ss_uv),
                   ("samples", samples), ("page_size", page_size)):

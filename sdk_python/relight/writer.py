@@ -34,7 +34,7 @@ def features_of(data: BundleData) -> list[str]:
     f |= {f"light:{l.shape}" for l in data.lights}
     if data.beauty is not None and data.base_look is not None:
         f.add("composite:delta")
-    if "half" in data.precision.values() or (data.beauty is not None and data.beauty.dtype == np.float16):
+    if "half" in data.precision.values():  # G-buffer channels only (a half beauty needs no feature)
         f.add("precision:half")
     if data.ss_geometry != data.ss_uv:
         f.add("gbuffer:splitSS")

@@ -279,8 +279,8 @@ def test_visibility_matches_brute_force(name: str, request) -> None:
         dense = dense_visibility(vis, light.num_samples, sid.shape, p)
         ys = _world_samples(light)
         cov_rc = np.argwhere(sid != 0)
-        mixed = np.argwhere(np.kron(vis.page_class == PAGE_MIXED, np.ones((p, p), bool))[: sid.shape[0], : sid.shape[1]]
-                            & (sid != 0))
+        in_mixed = np.kron(vis.page_class == PAGE_MIXED, np.ones((p, p), bool))[: sid.shape[0], : sid.shape[1]]
+        mixed = np.argwhere(in_mixed & (sid != 0))
         picks = [cov_rc[i] for i in rng.choice(len(cov_rc), 12, replace=False)]
         if len(mixed):
             picks += [mixed[i] for i in rng.choice(len(mixed), min(12, len(mixed)), replace=False)]
@@ -362,7 +362,7 @@ def test_surfaces_and_base_look(flat: BundleData) -> None:
         if s.name == "Floor":
             assert s.normal_map is None and e["normalMap"] is None
         else:
-            assert s.normal_map == "maps/tiles.png" and e["normalMap"] == "../maps/tiles.png"
+            assert s.normal_map == "maps/tiles.png" and e["normalMap"] == "maps/tiles.png"
             assert s.material.reflectivity == 0.6 and s.material.shininess == 300
     assert set(look["lights"]) == {"CeilingLight", "Window"}
 

@@ -237,7 +237,7 @@ def _custom_cases() -> dict[str, Callable[[Path], Path]]:
 
     def srf003(b: Path) -> Path:
         edit_text(b, '    def Scope "Surfaces"\n    {\n',
-                  '    def Scope "Surfaces"\n    {\n        def Scope "Unused"\n        {\n            custom int relight:surfaceId = 9\n        }\n\n')
+                  '    def Scope "Surfaces"\n    {\n        def Scope "Unused"\n        {\n            custom int relight:surfaceId = 9\n            custom color3f relight:baseColor = (1, 1, 1)\n            custom float relight:reflectivity = 0\n            custom float relight:r0 = 0\n            custom float relight:shininess = 1\n        }\n\n')
         return b
 
     def gb009(b: Path) -> Path:

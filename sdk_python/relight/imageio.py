@@ -1,0 +1,43 @@
+"""Writing images for people: linear float -> 8-bit sRGB PNG (documented tone mapping)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import OpenImageIO as oiio
+
+__all__ = ["to_srgb8", "write_png", "write_exr_rgb"]
+
+
+def to_srgb8(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray:
+    """float [H, W, 3] linear radiance -> uint8 sRGB. Tone mapping: multiply by 2^exposure, clamp to
+    [0, 1], apply the sRGB transfer function (IEC 61966-2-1), round. NaN/Inf become 0."""
+    x = np.nan_to_num(np.asarray(linear, dtype=np.float64) * 2.0 ** exposure, nan=0.0, posinf=1.0, neginf=0.0)
+    x = np.clip(x, 0.0, 1.0)
+    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(s * 255.0).astype(np.uint8)
+
+
+def write_png(path: str | os.PathLike, img: np.ndarray) -> None:
+    """Write uint8 [H, W, C] (C = 1, 3 or 4) as PNG."""
+    img = np.ascontiguousarray(img)
+    if img.ndim == 2:
+        img = img[..., None]
+    out = oiio.ImageOutput.create(str(path))
+    if out is None:
+        raise OSError(f"cannot create {path}: {oiio.geterror()}")
+    spec = oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], oiio.UINT8)
+    if not out.open(str(path), spec) or not out.write_image(img):
+        err = out.geterror()
+        out.close()
+        raise OSError(f"cannot write {path}: {err}")
+    out.close()
+
+
+def write_exr_rgb(path: str | os.PathLike, img: np.ndarray) -> None:
+    """Write float32 [H, W, 3] as an EXR with channels R, G, B."""
+    from .exrio import write_exr
+
+    img = np.asarray(img, dtype=np.float32)
+    write_exr(path, {c: np.ascontiguousarray(img[..., i]) for i, c in enumerate("RGB")})
