@@ -53,6 +53,42 @@ def _cmd_demo(a: argparse.Namespace) -> int:
     return 0
 
 
+#: Modules that add subcommands (renderers, converters, conformance). Each has
+#: ``add_commands(subparsers)``; a module whose optional dependencies are not installed is skipped,
+#: and its commands then answer with the pip extra to install.
+PLUGINS: dict[str, tuple[str, list[str]]] = {
+    "relight.render.cli": ("torch", ["render", "bench"]),
+    "relight.onnx.cli": ("onnx", ["export-onnx"]),
+    "relight_conformance.cli": ("test", ["conformance"]),
+    "relight_tools.cli": ("tools", ["bake", "import-aovs", "maps", "reference", "compare"]),
+}
+
+
+def _add_plugins(sub: argparse._SubParsersAction) -> None:
+    import importlib
+
+    for module, (extra, commands) in PLUGINS.items():
+        try:
+            mod = importlib.import_module(module)
+        except ImportError as e:
+            missing = e.name or ""
+            if module == missing or module.startswith(missing + "."):
+                why = f"not part of this installation ({module} is missing)"
+            else:
+                why = f"needs optional dependency {missing!r}: pip install 'relight[{extra}]'"
+            for c in commands:
+                if c not in sub.choices:
+                    s = sub.add_parser(c, help=f"({why})")
+                    s.set_defaults(fn=lambda a, why=why: _unavailable(a, why))
+            continue
+        mod.add_commands(sub)
+
+
+def _unavailable(a: argparse.Namespace, why: str) -> int:
+    print(f"relight {a.cmd}: {why}", file=sys.stderr)
+    return 2
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="relight", description="Relight Bundle SDK: re-shade pre-rendered images.")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -74,7 +110,11 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("-o", "--output", default="out/demo", help="output folder (default out/demo)")
     d.add_argument("--size", choices=("tiny", "small"), default="tiny", help="tiny: 96x128, small: 202x270 with 2x2 SS")
     d.set_defaults(fn=_cmd_demo)
-    a = p.parse_args(argv)
+    _add_plugins(sub)
+    a, extra = p.parse_known_args(argv)
+    if extra and not getattr(a, "accepts_extra", False):
+        p.error(f"unrecognized arguments: {' '.join(extra)}")
+    a.extra = extra
     try:
         return int(a.fn(a))
     except RelightError as e:

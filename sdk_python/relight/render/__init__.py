@@ -1,0 +1,1 @@
+"""(placeholder package; implementation lands with its issue)"""
