@@ -19,6 +19,7 @@ import OpenEXR
 import OpenImageIO as oiio
 import pytest
 from pxr import Usd, UsdValidation
+from pxr.UsdUtils.complianceChecker import ComplianceChecker
 
 import relight
 from relight.codes import RULES, render_rules_markdown
@@ -94,8 +95,10 @@ def test_manifest_opens_with_plain_pxr_and_passes_usd_validation(written: Path, 
     stage = Usd.Stage.Open(str(path))
     assert stage.GetDefaultPrim().GetPath() == "/Bundle"
     assert stage.GetPrimAtPath("/Bundle/Lights/Disc").GetTypeName() == "DiskLight"
-    # usd-core 26 replaced UsdUtils.ComplianceChecker by the UsdValidation framework, which runs the
-    # same rules (package encapsulation, usdz layout and file types, stage metadata, missing refs).
+    checker = ComplianceChecker(arkit=False)
+    checker.CheckCompliance(str(path))
+    assert checker.GetErrors() == [] and checker.GetFailedChecks() == [], (checker.GetErrors(), checker.GetFailedChecks())
+    # The UsdValidation framework (ComplianceChecker's successor) runs the same rules again.
     validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
     names = {v.GetMetadata().name for v in validators}
     assert "usdUtilsValidators:UsdzPackageValidator" in names and "usdUtilsValidators:MissingReferenceValidator" in names
@@ -109,6 +112,9 @@ def test_usd_validation_catches_a_bad_package(written: Path, tmp_path: Path) -> 
     with zipfile.ZipFile(bad, "w", zipfile.ZIP_STORED) as z:
         z.write(written / "bundle.usda", "bundle.usda")
         z.writestr("notes.json", "{}")
+    checker = ComplianceChecker(arkit=False)
+    checker.CheckCompliance(str(bad))
+    assert checker.GetFailedChecks() or checker.GetErrors()
     stage = Usd.Stage.Open(str(bad))
     errors = UsdValidation.ValidationContext(UsdValidation.ValidationRegistry().GetOrLoadAllValidators()).Validate(stage)
     assert errors
