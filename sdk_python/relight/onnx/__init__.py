@@ -1,1 +1,1 @@
-"""(placeholder package; implementation lands with its issue)"""
+"""The shading stage as an ONNX graph and its onnxruntime runtime (spec/onnx.md)."""

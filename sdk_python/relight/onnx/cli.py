@@ -1,0 +1,35 @@
+"""``relight export-onnx``: write the shading graph."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+__all__ = ["add_commands"]
+
+
+def _export(a: argparse.Namespace) -> int:
+    import onnx
+
+    from .graph import GRAPH_FEATURES, build_graph
+
+    unknown = sorted(set(a.features or []) - set(GRAPH_FEATURES))
+    if unknown:
+        raise ValueError(f"--features {unknown} are not supported by the graph; it supports {list(GRAPH_FEATURES)}")
+    model = build_graph()
+    out = Path(a.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(out.suffix + ".partial")
+    onnx.save(model, str(tmp))
+    tmp.replace(out)
+    ops = sorted({n.op_type for n in model.graph.node})
+    print(f"wrote {out}: {out.stat().st_size} bytes, {len(model.graph.node)} nodes, opset "
+          f"{model.opset_import[0].version}, ops {', '.join(ops)}")
+    return 0
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    e = sub.add_parser("export-onnx", help="write the shading stage as an ONNX graph (spec/onnx.md)")
+    e.add_argument("-o", "--output", required=True, help="output .onnx path")
+    e.add_argument("--features", nargs="*", help="features the graph must support (checked; the one graph supports all 1.0 features)")
+    e.set_defaults(fn=_export)

@@ -1,0 +1,244 @@
+"""``OnnxRenderer``: drives the shading graph (relight.onnx.graph) with onnxruntime, chunk by chunk.
+
+The host side does what the graph leaves to it (spec/onnx.md §3): it maps shading subsamples to
+their geometry and UV subsamples and keeps the covered ones, expands the sparse visibility pages
+into per-subsample words, computes the light samples in float64 and rounds them once, builds the
+material table and the texel array from a look, and resolves and composites the image.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+
+from ..errors import Location, RelightError
+from ..features import require_features
+from ..look import ResolvedLook, SurfaceLook, load_look, resolve_look
+from ..maps import MapError, load_height_map, load_normal_map
+from ..model import NO_PAGE, PAGE_LIT, PAGE_MIXED
+from ..reader import Bundle, open_bundle
+from .graph import GRAPH_FEATURES, build_graph
+
+__all__ = ["OnnxRenderer", "light_samples", "DEFAULT_CHUNK_ELEMENTS"]
+
+#: Subsample x sample pairs per graph call: the graph's widest tensors are [S, K, 3] float32, so
+#: 2^21 pairs keep each at 24 MiB and the whole call well under 1 GiB of intermediates.
+DEFAULT_CHUNK_ELEMENTS = 1 << 21
+
+
+def light_samples(b: Bundle, look: ResolvedLook | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
+    """Light samples of all lights, each light padded to whole words: (pos [K,3], normal [K,3],
+    weight [K,3]) float32 with K = 32 * total words, and the word offset of each light. Positions
+    are computed in float64 and camera-relative (spec §9, §15 item 1) before rounding."""
+    m = b.manifest
+    cam = m.camera.position
+    pos, nrm, wgt, offsets = [], [], [], []
+    words = 0
+    for light in m.lights:
+        M = np.asarray(light.transform, dtype=np.float64)
+        s = abs(np.linalg.det(M[:3, :3])) ** (1.0 / 3.0)
+        area = math.pi * (light.radius * s) ** 2 if light.shape == "disk" else (light.width * s) * (light.height * s)
+        le = np.asarray(light.color, np.float64) * light.intensity * 2.0 ** light.exposure
+        if light.normalize:
+            le = le / area
+        if look is not None:
+            ll = look.lights[light.name]
+            le = le * np.asarray(ll.color_multiplier, np.float64) * ll.intensity_multiplier
+        n_l = M[:3, :3] @ np.array([0.0, 0.0, -1.0])
+        n_l /= np.linalg.norm(n_l)
+        k = light.num_samples
+        kp = light.num_words * 32
+        local = np.zeros((kp, 4))
+        local[:k, :2] = light.samples
+        local[:, 3] = 1.0
+        y = (local @ M.T)[:, :3] - cam
+        w = np.zeros((kp, 3))
+        w[:k] = le * (area / k)
+        pos.append(y)
+        nrm.append(np.broadcast_to(n_l, (kp, 3)))
+        wgt.append(w)
+        offsets.append(words)
+        words += light.num_words
+    return (np.concatenate(pos).astype(np.float32), np.concatenate(nrm).astype(np.float32),
+            np.concatenate(wgt).astype(np.float32), offsets)
+
+
+class OnnxRenderer:
+    """Re-shade a bundle with the ONNX graph on onnxruntime.
+
+    bundle: a path or an opened :class:`relight.Bundle`. providers: onnxruntime execution providers
+    (default ["CPUExecutionProvider"]; "CUDAExecutionProvider" where a GPU is present).
+    model: an exported graph file (``relight export-onnx``); built in memory when omitted.
+    """
+
+    def __init__(self, bundle: Bundle | str | os.PathLike, providers: list[str] | None = None,
+                 model: str | os.PathLike | None = None, chunk_elements: int = DEFAULT_CHUNK_ELEMENTS) -> None:
+        self.bundle = bundle if isinstance(bundle, Bundle) else open_bundle(bundle)
+        m = self.bundle.manifest
+        require_features(m, GRAPH_FEATURES, "onnx")
+        providers = providers or ["CPUExecutionProvider"]
+        missing = [p for p in providers if p not in ort.get_available_providers()]
+        if missing:
+            raise ValueError(f"onnxruntime execution provider(s) {missing} not available here; "
+                             f"available: {ort.get_available_providers()}")
+        proto = onnx.load(str(model)) if model is not None else build_graph()
+        self.session = ort.InferenceSession(proto.SerializeToString(), providers=providers)
+        self.chunk_elements = chunk_elements
+        self._maps: dict[tuple, np.ndarray] = {}
+        self._base: np.ndarray | None = None
+        self._prepare()
+
+    # -- loading, once -------------------------------------------------------------------------
+    def _prepare(self) -> None:
+        b, m = self.bundle, self.bundle.manifest
+        sg, su = m.ss_geometry, m.ss_uv
+        S = max(sg, su)
+        self.rate = S
+        H, W = m.height * S, m.width * S
+        rows, cols = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
+        gy, gx = rows * sg // S, cols * sg // S
+        uy, ux = rows * su // S, cols * su // S
+        g, u = b.geometry(), b.uv()
+        gid = g.surface_id[gy, gx]
+        covered = (gid != 0) & (gid == u.surface_id[uy, ux])
+        self.flat_index = np.flatnonzero(covered)
+        gy, gx, uy, ux = gy[covered], gx[covered], uy[covered], ux[covered]
+        row_of = {s.surface_id: i for i, s in enumerate(m.surfaces)}
+        self.material = np.array([row_of[int(i)] for i in gid[covered]], dtype=np.int64)
+        self.P = g.P[gy, gx].astype(np.float32)
+        self.N = g.N[gy, gx].astype(np.float32)
+        self.T = g.T[gy, gx].astype(np.float32)
+        self.UV = u.uv[uy, ux].astype(np.float32)
+        total_words = sum(l.num_words for l in m.lights)
+        words = np.zeros((len(self.flat_index), total_words), dtype=np.int64)
+        p = m.page_size
+        off = 0
+        for light in m.lights:
+            vis = b.visibility(light.index)
+            py, px = gy // p, gx // p
+            cls = vis.page_class[py, px]
+            nw = light.num_words
+            rem = light.num_samples % 32
+            full = np.full(nw, 0xFFFFFFFF, dtype=np.int64)
+            if rem:
+                full[-1] = (1 << rem) - 1
+            words[cls == PAGE_LIT, off:off + nw] = full
+            mixed = cls == PAGE_MIXED
+            if mixed.any():
+                q = vis.page_index[py[mixed], px[mixed]]
+                if (q == NO_PAGE).any():
+                    raise RelightError("RB-VIS-003", Location(file=m.files.get("pageTable")), pixel="?",
+                                       light=light.name, detail="mixed page without a pool page")
+                wds = vis.pool[q.astype(np.int64), gy[mixed] - py[mixed] * p, gx[mixed] - px[mixed] * p]
+                words[mixed, off:off + nw] = wds.astype(np.int64)
+                if rem:
+                    words[mixed, off + nw - 1] &= (1 << rem) - 1  # padding bits MUST be ignored
+            off += nw
+        # Subsamples that see no sample of any light need no work at all (spec §15 item 7).
+        lit = words.any(axis=1)
+        self.work = np.flatnonzero(lit)
+        self.words = words[lit]
+        self.shape = (H, W)
+
+    # -- looks ---------------------------------------------------------------------------------
+    def resolve(self, look: ResolvedLook | dict | str | os.PathLike | None) -> ResolvedLook:
+        """A look file path, a look dict (paths relative to the working directory), a ResolvedLook,
+        or None (the bundle's default materials)."""
+        m = self.bundle.manifest
+        if isinstance(look, ResolvedLook):
+            return look
+        if look is None:
+            return resolve_look({"relightLook": "1.0"}, m, None, "<defaults>")
+        if isinstance(look, dict):
+            return resolve_look(look, m, os.getcwd(), "<look>")
+        return load_look(look, m)
+
+    def base_look(self) -> ResolvedLook:
+        """The bundle's base look, resolved (its map paths are bundle-relative)."""
+        b = self.bundle
+        if b.base_look is None:
+            raise RelightError("RB-BTY-002", Location(file="bundle.usda"), detail="the bundle has no base look")
+        return resolve_look(b.base_look, b.manifest, None, "bundle.usda#baseLook")
+
+    def _map(self, sl: SurfaceLook, where: str) -> np.ndarray | None:
+        path = sl.normal_map or sl.height_map
+        if not path:
+            return None
+        key = (path, sl.in_bundle, bool(sl.height_map), sl.height_scale)
+        if key not in self._maps:
+            try:
+                data = self.bundle.read_file(path) if sl.in_bundle else Path(path).read_bytes()
+            except (OSError, FileNotFoundError) as e:
+                raise RelightError("RB-PKG-002", Location(file=path), path=path) from e
+            try:
+                t = load_height_map(data, path, sl.height_scale) if sl.height_map else load_normal_map(data, path)
+            except MapError as e:
+                raise RelightError("RB-LOOK-003", Location(file=path), path=path, detail=str(e)) from e
+            self._maps[key] = t
+        return self._maps[key]
+
+    def _tables(self, look: ResolvedLook) -> dict[str, np.ndarray]:
+        m = self.bundle.manifest
+        M = len(m.surfaces)
+        color = np.zeros((M, 3), np.float32)
+        params = np.zeros((M, 4), np.float32)
+        uvt = np.zeros((M, 6), np.float32)
+        mmap = np.zeros((M, 3), np.int64)
+        texels = [np.array([[0.0, 0.0, 1.0]], np.float32)]  # a 1x1 flat map for unmapped rows
+        mmap[:] = (0, 1, 1)
+        offset = 1
+        for i, s in enumerate(m.surfaces):
+            sl = look.surfaces[s.name]
+            mat = sl.material
+            t = self._map(sl, s.name)
+            color[i] = mat.base_color
+            params[i] = (mat.reflectivity, mat.r0, mat.shininess, 0.0 if t is None else 1.0)
+            th = math.radians(sl.uv_rotation_deg)
+            uvt[i] = (sl.uv_scale[0], sl.uv_scale[1], math.cos(th), math.sin(th), sl.uv_offset[0], sl.uv_offset[1])
+            if t is not None:
+                mmap[i] = (offset, t.shape[1], t.shape[0])
+                texels.append(t.reshape(-1, 3).astype(np.float32))
+                offset += t.shape[0] * t.shape[1]
+        return {"mat_base_color": color, "mat_params": params, "mat_uv": uvt, "mat_map": mmap,
+                "texels": np.concatenate(texels)}
+
+    # -- shading -------------------------------------------------------------------------------
+    def direct(self, look: ResolvedLook) -> np.ndarray:
+        """The resolved direct image D(look), float32 [H, W, 3] (spec §12)."""
+        m = self.bundle.manifest
+        pos, nrm, wgt, _ = light_samples(self.bundle, look)
+        tables = self._tables(look)
+        K = pos.shape[0]
+        L = np.zeros((len(self.work), 3), np.float32)
+        step = max(1, self.chunk_elements // max(K, 1))
+        for a in range(0, len(self.work), step):
+            idx = self.work[a:a + step]
+            feeds = {"P": self.P[idx], "N": self.N[idx], "T": self.T[idx], "UV": self.UV[idx],
+                     "material": self.material[idx], "vis_words": self.words[a:a + step],
+                     "sample_pos": pos, "sample_normal": nrm, "sample_weight": wgt, **tables}
+            L[a:a + step] = self.session.run(["L_o"], feeds)[0]
+        H, W = self.shape
+        img = np.zeros((H * W, 3), np.float32)
+        img[self.flat_index[self.work]] = L
+        S = self.rate
+        return img.reshape(m.height, S, m.width, S, 3).mean(axis=(1, 3), dtype=np.float64).astype(np.float32)
+
+    def render(self, look: ResolvedLook | dict | str | os.PathLike | None = None, mode: str = "direct") -> np.ndarray:
+        """Render ``look`` in ``mode`` ('direct' or 'delta'); float32 [H, W, 3]."""
+        if mode not in ("direct", "delta"):
+            raise ValueError(f"mode must be 'direct' or 'delta', got {mode!r}")
+        rl = self.resolve(look)
+        d = self.direct(rl)
+        if mode == "direct":
+            return d
+        b = self.bundle
+        if "composite:delta" not in b.manifest.features or b.base_look is None or b.beauty() is None:
+            raise RelightError("RB-BTY-002", Location(file="bundle.usda"), detail="delta mode needs a beauty and a base look")
+        if self._base is None:
+            self._base = self.direct(self.base_look())
+        return b.beauty() + (d - self._base)
