@@ -47,7 +47,7 @@ _TABLE: list[tuple[str, Severity, str, str, str]] = [
      "The manifest MUST carry customLayerData relight.specVersion as 'MAJOR.MINOR.PATCH'.",
      "specVersion is missing or malformed: {found!r}; expected e.g. '1.0.0'"),
     ("RB-VER-002", E, "versioning",
-     "A reader MUST reject a bundle whose major version is newer than the one it implements.",
+     "A reader MUST reject a bundle whose major version differs from the one it implements (newer, or older than 1).",
      "bundle needs spec {found}, this reader implements {supported}: upgrade relight"),
     ("RB-VER-003", I, "versioning",
      "A reader MUST accept a newer minor version of its major version and ignore what it does not know.",
@@ -57,7 +57,7 @@ _TABLE: list[tuple[str, Severity, str, str, str]] = [
      "unknown optional field {field!r} ignored"),
     # --- package and files ------------------------------------------------------------------
     ("RB-PKG-001", E, "package",
-     "A bundle MUST have bundle.usda at its root (or as the first file of a .usdz) that USD can open.",
+     "A bundle MUST have a bundle.usda at its root (in a .usdz: a bundle.usda member) that USD can open.",
      "no readable manifest: {detail}"),
     ("RB-PKG-002", E, "package",
      "Every file the manifest references MUST exist in the bundle.",
@@ -72,7 +72,7 @@ _TABLE: list[tuple[str, Severity, str, str, str]] = [
      "Every referenced data file MUST be a readable file of its declared kind (OpenEXR or JSON).",
      "cannot read {path!r}: {detail}"),
     ("RB-PKG-006", E, "package",
-     "A .usdz bundle MUST store its files uncompressed with every file's data 64-byte aligned.",
+     "A .usdz bundle MUST have bundle.usda as its first member and store every member uncompressed with its data 64-byte aligned.",
      "usdz member {path!r}: {detail}"),
     # --- manifest ---------------------------------------------------------------------------
     ("RB-MAN-001", E, "manifest",

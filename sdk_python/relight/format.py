@@ -4,7 +4,7 @@ from __future__ import annotations
 
 __all__ = [
     "SPEC_VERSION", "SUPPORTED_MAJOR", "MANIFEST_NAME", "FEATURES", "GEOMETRY_FILE", "UV_FILE",
-    "PAGE_TABLE_FILE", "BEAUTY_FILE", "BASE_LOOK_FILE", "pool_file", "GEOMETRY_CHANNELS",
+    "PAGE_TABLE_FILE", "BEAUTY_FILE", "pool_file", "GEOMETRY_CHANNELS",
     "UV_CHANNELS", "WORD_CHANNEL", "class_channel", "page_channel", "UNIT_TOLERANCE",
     "PARALLEL_LIMIT", "SAMPLE_SHAPE_TOLERANCE", "HALF_POSITION_RATIO", "HALF_EPSILON",
     "MAX_SS", "MAX_PAGE_SIZE", "DEFAULT_MEMORY_LIMIT",
@@ -25,7 +25,6 @@ GEOMETRY_FILE = "gbuffer/geometry.exr"
 UV_FILE = "gbuffer/uv.exr"
 PAGE_TABLE_FILE = "visibility/page_table.exr"
 BEAUTY_FILE = "beauty/beauty.exr"
-BASE_LOOK_FILE = "beauty/base_look.json"
 
 
 def pool_file(light_index: int) -> str:

@@ -174,7 +174,7 @@ def _similarity_scale(m: np.ndarray) -> tuple[float | None, str]:
     if s <= 0 or not math.isfinite(s):
         return None, "singular"
     q = a / s
-    if not np.allclose(q.T @ q, np.eye(3), atol=SIMILARITY_TOLERANCE):
+    if np.max(np.abs(q.T @ q - np.eye(3))) > SIMILARITY_TOLERANCE:
         return None, "shear or non-uniform scale"
     if np.linalg.det(q) < 0:
         return None, "mirroring"
@@ -312,6 +312,10 @@ def _parse_manifest(path: str, P: _Parse) -> tuple[Manifest | None, dict | None,
             P.add("RB-PKG-005", Location(file=_M, pointer="/customLayerData/relight/baseLook"), path="baseLook", detail=str(e))
         if base_look is None and not isinstance(bl, str):
             P.add("RB-MAN-003", field="baseLook", detail="not a JSON string")
+        elif base_look is not None and not isinstance(base_look, dict):
+            P.add("RB-LOOK-001", Location(file=_M, pointer="/customLayerData/relight/baseLook"), pointer="/",
+                  detail=f"the base look is a JSON {type(base_look).__name__}, not an object")
+            base_look = None
 
     camera = _parse_camera(stage, P)
     lights, pools, mixed = _parse_lights(stage, P)
@@ -501,7 +505,10 @@ def _parse_surfaces(stage: Usd.Stage, P: _Parse) -> list[Surface]:
             P.add("RB-LOOK-004", loc, name=s.name)
         hs = _attr(prim, "relight:heightScale")
         if hs is not None:
-            s.height_scale = float(hs)
+            if not isinstance(hs, (int, float)) or isinstance(hs, bool) or not math.isfinite(hs):
+                P.add("RB-MAN-003", loc, field="relight:heightScale", detail=f"is {hs!r}, expected a finite float")
+            else:
+                s.height_scale = float(hs)
         out.append(s)
     ids = [s.surface_id for s in out]
     if not out:

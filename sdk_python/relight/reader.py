@@ -34,8 +34,8 @@ def declared_bytes(man: Manifest) -> dict[str, int]:
     """Bytes each part takes once loaded, computed from the manifest alone (before allocating)."""
     w, h = man.width, man.height
     sg, su, p = man.ss_geometry, man.ss_uv, man.page_size
-    b = {"half": 2, "float": 4}
-    geo = w * sg * h * sg * (3 * (b[man.precision["position"]] + b[man.precision["normal"]] + b[man.precision["tangent"]]) + 4)
+    # As loaded: P, N, T are widened to float32 whatever their stored precision; plus the uint32 id.
+    geo = w * sg * h * sg * (3 * 3 * 4 + 4)
     uv = w * su * h * su * (2 * 4 + 4)
     px, py = man.pages
     out = {"geometry": geo, "uv": uv, "pageTable": px * py * 8 * len(man.lights)}
@@ -137,9 +137,11 @@ def open_bundle(path: str | os.PathLike, memory_limit: int = DEFAULT_MEMORY_LIMI
 
 def _parse(source: Source) -> tuple[Manifest | None, dict | None, list[Finding]]:
     if isinstance(source, UsdzSource):
-        names = source.files()
-        if not names or names[0] != "bundle.usda" and not any(n == "bundle.usda" for n in names):
+        if not source.exists("bundle.usda"):
             return None, None, [finding("RB-PKG-001", Location(file=source.root), detail="no bundle.usda in the package")]
+        if source.first_member() != "bundle.usda":
+            return None, None, [finding("RB-PKG-006", Location(file=source.root), path=source.first_member(),
+                                        detail="the first member must be bundle.usda")]
     elif not os.path.isfile(source.manifest_path):
         return None, None, [finding("RB-PKG-001", Location(file="bundle.usda"), detail=f"no bundle.usda in {source.root}")]
     return parse_manifest(source.manifest_path)

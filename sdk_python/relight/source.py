@@ -92,8 +92,21 @@ class UsdzSource(Source):
         except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, EOFError, OSError) as e:
             raise OSError(f"corrupt package member {rel!r}: {e}") from e
 
+    def head(self, rel: str, n: int = HEADER_PROBE_BYTES) -> bytes:
+        if rel not in self._names:
+            raise FileNotFoundError(rel)
+        try:
+            with self._zip.open(rel) as f:
+                return f.read(n)
+        except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, EOFError, OSError) as e:
+            raise OSError(f"corrupt package member {rel!r}: {e}") from e
+
     def size(self, rel: str) -> int:
         return self._names[rel].file_size
+
+    def first_member(self) -> str | None:
+        infos = self._zip.infolist()
+        return infos[0].filename if infos else None
 
     def files(self) -> list[str]:
         return sorted(self._names)

@@ -772,7 +772,7 @@ def make_room(
                     "reflectivity": float(s_.material.reflectivity),
                     "r0": float(s_.material.r0),
                     "shininess": float(s_.material.shininess),
-                    # the look file is beauty/base_look.json: its paths are relative to beauty/
+                    # the base look is embedded in bundle.usda: its paths are bundle-root-relative
                     "normalMap": None if s_.normal_map is None else BASE_LOOK_MAP_PREFIX + s_.normal_map,
                     "heightMap": None,
                 }

@@ -57,12 +57,15 @@ def validate(path: str | os.PathLike, memory_limit: int = DEFAULT_MEMORY_LIMIT) 
         return rep
     rep.findings += found
     if man is None or any(f.code in _STRUCTURAL for f in found):
-        return rep  # sizes or factors unusable: nothing below could be checked meaningfully
+        return _dedupe(rep)  # sizes or factors unusable: nothing below could be checked meaningfully
     ctx = _Ctx(False, rep.findings)
     check_memory(man, memory_limit, ctx)
     if any(f.code == "RB-MEM-001" for f in rep.findings):
         return rep  # refuse before allocating anything
-    b = Bundle(source, man, base_look, memory_limit)
+    look_findings = check_look(base_look, man, f"{MANIFEST_NAME}#baseLook") if base_look is not None else []
+    rep.findings += look_findings
+    # A base look that breaks its schema is reported once and not used by the checks below.
+    b = Bundle(source, man, None if look_findings else base_look, memory_limit)
     _check_files(b, rep)
     geo = load_geometry(b, ctx)
     uv = load_uv(b, ctx)
@@ -90,6 +93,19 @@ def validate(path: str | os.PathLike, memory_limit: int = DEFAULT_MEMORY_LIMIT) 
                 detail=f"{int(bad.sum())} pixels are not finite, first at {(int(x), int(y))}")
     _check_features(b, rep)
     _check_looks(b, rep)
+    return _dedupe(rep)
+
+
+def _dedupe(rep: Report) -> Report:
+    """The same finding reached by two checks (e.g. the package and the manifest parser) once."""
+    seen: set[tuple] = set()
+    out = []
+    for f in rep.findings:
+        key = (f.code, f.message, f.location)
+        if key not in seen:
+            seen.add(key)
+            out.append(f)
+    rep.findings = out
     return rep
 
 
@@ -280,18 +296,16 @@ def _check_looks(b: Bundle, rep: Report) -> None:
             maps[s.height_map] = ("height", s.height_scale)
     if b.base_look is not None:
         where = f"{MANIFEST_NAME}#baseLook"
-        found = check_look(b.base_look, m, where)
-        rep.findings += found
-        if not found:
-            for name, s in (b.base_look.get("surfaces") or {}).items():
-                for key, kind in (("normalMap", "normal"), ("heightMap", "height")):
-                    p = s.get(key)
-                    if not p:
-                        continue
-                    if asset_path_problem(p):
-                        rep.add("RB-PKG-003", Location(file=where, pointer=f"/surfaces/{name}/{key}"), path=p)
-                    else:
-                        maps[p] = (kind, float(s.get("heightScale", 1.0)))
+        # schema-valid here: it was checked (and reported) once in validate()
+        for name, s in (b.base_look.get("surfaces") or {}).items():
+            for key, kind in (("normalMap", "normal"), ("heightMap", "height")):
+                p = s.get(key)
+                if not p:
+                    continue
+                if asset_path_problem(p):
+                    rep.add("RB-PKG-003", Location(file=where, pointer=f"/surfaces/{name}/{key}"), path=p)
+                else:
+                    maps[p] = (kind, float(s.get("heightScale", 1.0)))
     for rel, (kind, scale) in sorted(maps.items()):
         if not b.source.exists(rel):
             rep.add("RB-PKG-002", Location(file=rel), path=rel)

@@ -311,3 +311,26 @@ def test_cli_validate_info_pack(written: Path, tmp_path: Path) -> None:
     assert r.returncode == 1 and "RB-LIT-002" in r.stdout and "/Bundle/Lights/Disc" in r.stdout
     r = _cli("info", str(tmp_path / "nowhere"))
     assert r.returncode == 1 and "RB-PKG-001" in r.stderr
+
+
+@pytest.mark.parametrize("doc", ["'[1]'", "'\"x\"'", """'{"relightLook": "1.0", "surfaces": [1]}'""", "'{not json'"])
+def test_malformed_base_look_is_a_finding_not_a_crash(written: Path, tmp_path: Path, doc: str) -> None:
+    b = tmp_path / "b"
+    shutil.copytree(written, b)
+    edit_text(b, """'{"relightLook": "1.0"}'""", doc)
+    rep = relight.validate(b)
+    assert not rep.ok and rep.codes() & {"RB-LOOK-001", "RB-PKG-005"}, rep.to_text()
+    with pytest.raises(relight.RelightError):
+        relight.open_bundle(b)
+
+
+def test_reader_refuses_usdz_whose_first_member_is_not_the_manifest(written: Path, tmp_path: Path) -> None:
+    z = tmp_path / "b.usdz"
+    with zipfile.ZipFile(z, "w", zipfile.ZIP_STORED) as out:
+        files = sorted(p.relative_to(written).as_posix() for p in written.rglob("*") if p.is_file())
+        for rel in sorted(files, key=lambda r: r == "bundle.usda"):  # manifest last
+            out.write(written / rel, rel)
+    with pytest.raises(relight.RelightError) as e:
+        relight.open_bundle(z)
+    assert e.value.code == "RB-PKG-006"
+    assert [f.code for f in relight.validate(z).findings].count("RB-PKG-006") >= 1
