@@ -68,6 +68,7 @@ def _add_plugins(sub: argparse._SubParsersAction) -> None:
     import importlib
 
     for module, (extra, commands) in PLUGINS.items():
+        why = ""
         try:
             mod = importlib.import_module(module)
         except ImportError as e:
@@ -76,6 +77,9 @@ def _add_plugins(sub: argparse._SubParsersAction) -> None:
                 why = f"not part of this installation ({module} is missing)"
             else:
                 why = f"needs optional dependency {missing!r}: pip install 'relight[{extra}]'"
+        except Exception as e:  # a broken plugin must not take the whole CLI down
+            why = f"failed to load ({type(e).__name__}: {e})"
+        if why:
             for c in commands:
                 if c not in sub.choices:
                     s = sub.add_parser(c, help=f"({why})")
