@@ -1,0 +1,923 @@
+"""The conformance cases: bundle recipes, looks, modes, tolerances and the spec rules each case checks.
+
+Everything here is deterministic data or a deterministic function of it (seeded generators only);
+``python -m relight_conformance.build`` turns it into ``conformance/cases/``.
+
+Tolerances. The metric (metric.compare) is the largest |actual - expected| over pixels and
+channels, divided by max(peak |expected|, REFERENCE_FLOOR). Each case's tolerance is one of the
+named constants below; the builder evaluates every case a second time with the oracle in float32
+(inputs widened to float32, float32 arithmetic, sequential float32 sums) and refuses to build a case
+whose float32 error is not at least TOLERANCE_MARGIN times below its tolerance. The measured
+float32 error is recorded with each case in the manifest.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from relight import synthetic
+from relight.model import BundleData, Light, Material, Surface
+
+from . import textures as tx
+from .scenes import Rect, Scene, build, disc_light, disc_samples, look_at, rect_light, translate_scene
+
+__all__ = [
+    "CaseSpec", "BundleRecipe", "BUNDLES", "LOOKS", "LOOK_MAPS", "CASES", "GROUPS",
+    "TOLERANCES", "TOL_FLOAT32", "TOL_EXACT", "TOL_GRAZING", "TOL_SHARP_LOBE", "TOL_NEAR_CONTACT",
+    "TOLERANCE_MARGIN", "REFERENCE_FLOOR", "write_look", "copy_tree",
+]
+
+# ----------------------------------------------------------------------------------------------
+# Tolerances
+
+#: Metric denominator floor (radiance units): an all-black expected image is compared absolutely.
+#: The cases' images peak between 0.05 and 1e4, so the floor only matters for black images.
+REFERENCE_FLOOR = 1e-3
+#: Required ratio between a case's tolerance and the error float32 arithmetic alone causes there.
+TOLERANCE_MARGIN = 4.0
+#: Default (measured float32 errors of the cases: 5e-8 .. 2e-5 of peak). See TOLERANCES for why.
+TOL_FLOAT32 = 1e-4
+#: composite/delta-identity: the image is the beauty exactly.
+TOL_EXACT = 0.0
+#: Shininess 1e5 with samples on the lobe's flank (measured float32 error ~2e-3 of peak).
+TOL_SHARP_LOBE = 2e-2
+#: Lights 2e-4 from the surface (measured float32 error ~1e-4 of peak).
+TOL_NEAR_CONTACT = 1e-2
+#: Grazing light and view, cosines ~1e-3 (measured float32 error ~1e-5 of peak).
+TOL_GRAZING = 1e-3
+
+#: constant name -> (value, why); the manifest carries the text with each case.
+TOLERANCES: dict[str, tuple[float, str]] = {
+    "TOL_FLOAT32": (TOL_FLOAT32, "float32 evaluation of ~60 operations per sample term (2^-24 each) and sequential "
+                    "float32 sums of up to 4096 terms (worst case 2.4e-4 of the sum; measured 5e-8..2e-5 of peak); "
+                    "1e-4 admits any float32 order of evaluation and is 40x below an 8-bit display step."),
+    "TOL_EXACT": (TOL_EXACT, "shading.md §13: for the base look the bracket D(look) - D(base) is exactly 0, so the "
+                  "image is the beauty exactly; no rounding is allowed."),
+    "TOL_SHARP_LOBE": (TOL_SHARP_LOBE, "shininess 1e5 on the lobe's flank: d ln D / d(n.h) = s/(n.h) = 1e5, so one "
+                       "float32 ulp of n.h near 1 (6e-8) moves D by 6e-3 relative, and a float32 dot product of unit "
+                       "vectors is good to ~3 ulps: ~2e-2. Tighter agreement would need n.h in float64 or as "
+                       "1 - |n - h|^2/2, which the spec does not require."),
+    "TOL_NEAR_CONTACT": (TOL_NEAR_CONTACT, "light 2e-4 from the surface: float32 camera-relative coordinates of size "
+                         "~2 round by ~1.2e-7 absolute, 6e-4 of the light-surface distance; 1/dist^2 and the two "
+                         "cosines of the nearest samples (which dominate the image) each carry it: ~3e-3. The spec "
+                         "requires y in float64 rounded once (§15.1) and no clamping (§15.2); it cannot require more "
+                         "of float32."),
+    "TOL_GRAZING": (TOL_GRAZING, "cosines ~1e-3: the cosine of a float32 unit direction has absolute error ~2e-7, "
+                    "relative ~2e-4 at cos = 1e-3, and the estimator multiplies two or three such factors (cos_i, "
+                    "cos_l, n.wo in G): ~5e-4."),
+}
+
+
+GROUPS = {
+    "lights": "disc and rect lights, several lights, radiance (normalize, exposure, scale), look multipliers",
+    "visibility": "page classes, per-light pages, edge pages, pageSize extremes, padding and don't-care bits",
+    "materials": "several surfaces with different materials, look overrides merged field by field",
+    "maps": "normal maps (8/16-bit PNG, HALF/FLOAT EXR), height maps, UV transform, wrap and bilinear filtering",
+    "supersampling": "ssGeometry / ssUV factors, split factors, coverage at surface edges",
+    "precision": "float and half G-buffer channels",
+    "composite": "direct and delta modes on the analytic room (relight.synthetic.make_room)",
+    "extremes": "numerical extremes: grazing angles, near contact, tiny/huge lights, material limits, bad texels",
+    "negative": "invalid bundles and looks: the runtime must refuse them (non-zero exit, a message, no image)",
+}
+
+
+@dataclass(frozen=True)
+class CaseSpec:
+    """One case. ``id`` is 'group/name'. ``expect`` is 'image' (compare with the oracle) or 'reject'.
+    ``spec`` lists the spec sections ('shading.md#11-monte-carlo-estimator') and rule ids the case
+    checks; for reject cases ``rules`` are the rule ids the defect breaks."""
+
+    id: str
+    description: str
+    bundle: str
+    look: str
+    mode: str = "direct"
+    tolerance: float = TOL_FLOAT32
+    tolerance_reason: str = "TOL_FLOAT32"
+    spec: tuple[str, ...] = ()
+    expect: str = "image"
+    rules: tuple[str, ...] = ()
+
+    @property
+    def group(self) -> str:
+        return self.id.split("/", 1)[0]
+
+
+@dataclass(frozen=True)
+class BundleRecipe:
+    """A bundle: ``make()`` returns BundleData written with relight.write_bundle; a negative bundle
+    names its ``base`` bundle and a ``mutate(path)`` that breaks the written copy in one way."""
+
+    make: Callable[[], BundleData] | None = None
+    base: str | None = None
+    mutate: Callable[[Path], None] | None = None
+
+
+# ----------------------------------------------------------------------------------------------
+# Materials and maps
+
+FLOOR_MAT = Material((0.6, 0.5, 0.4), 0.5, 0.04, 60.0)
+LEFT_MAT = Material((0.7, 0.3, 0.2), 0.8, 0.05, 150.0)
+RIGHT_MAT = Material((0.2, 0.4, 0.7), 0.2, 0.04, 10.0)
+WALL_MAT = Material((0.7, 0.7, 0.72), 0.7, 0.04, 150.0)
+SIDE_MAT = Material((0.3, 0.6, 0.35), 0.4, 0.06, 30.0)
+
+
+def _bumps8() -> bytes:
+    return tx.png8_bytes(tx.encode8(tx.bump_normals(16, 2, 1.2)))
+
+
+def _bumps8_rgba() -> bytes:
+    """The 8-bit bumps with an alpha channel of 77 (0.3): §6 ignores alpha, so the color must not be
+    multiplied by it (only maps/normal-png8-rgba uses this map, so that bug fails one case)."""
+    rgba = np.concatenate([tx.encode8(tx.bump_normals(16, 2, 1.2)), np.full((16, 16, 1), 77, np.uint8)], axis=-1)
+    return tx.png8_bytes(rgba)
+
+
+def _bumps16() -> bytes:
+    return tx.png16_bytes(tx.encode16(tx.bump_normals(16, 2, 1.0)))
+
+
+def _bumps_float() -> bytes:
+    n = tx.bump_normals(16, 2, 0.9) * 1.7  # not unit on purpose: §6 normalises EXR texels
+    return tx.exr_bytes({c: n[..., k].astype(np.float32) for k, c in enumerate("RGB")})
+
+
+def _bumps_half_xyz() -> bytes:
+    n = tx.bump_normals(12, 3, 0.8)
+    return tx.exr_bytes({c: n[..., k].astype(np.float16) for k, c in enumerate("XYZ")})
+
+
+def _flat8() -> bytes:
+    return tx.png8_bytes(np.broadcast_to(np.array(tx.FLAT8, np.uint8), (8, 8, 3)).copy())
+
+
+def _ridges8() -> bytes:
+    return tx.png8_bytes(tx.encode8(tx.ridge_normals(16, 3, 0.6)))
+
+
+def _height8() -> bytes:
+    h = tx.bump_heights(16, 2, 0.5) + 0.5
+    return tx.png8_bytes(np.rint(h * 255)[..., None].astype(np.uint8))
+
+
+def _height16_rgb() -> bytes:
+    h = tx.bump_heights(16, 3, 0.5) + 0.5
+    r = np.rint(h * 65535).astype(np.uint16)
+    g = np.rint((1 - h) * 65535).astype(np.uint16)  # only the first channel is the height (§7)
+    b = np.full_like(r, 12345)
+    return tx.png16_bytes(np.stack([r, g, b], axis=-1))
+
+
+def _height_exr() -> bytes:
+    h = tx.bump_heights(16, 2, 1.5).astype(np.float32)
+    return tx.exr_bytes({"Y": h, "A": np.ones_like(h)})
+
+
+def _wrap_tiny() -> bytes:
+    """3 x 2 texels of very different normals: bilinear weights and repeat wrap are visible."""
+    t = np.array([[(0.6, 0.0, 0.8), (0.0, 0.6, 0.8), (-0.6, 0.0, 0.8)],
+                  [(0.0, -0.6, 0.8), (0.0, 0.0, 1.0), (0.48, 0.36, 0.8)]], np.float32)
+    return tx.exr_bytes({c: t[..., k] for k, c in enumerate("RGB")})
+
+
+def _bad_texels() -> bytes:
+    """Float EXR with a zero-length texel, NaN and Inf texels, a texel pointing into the surface and
+    a long (non-unit) one, between well-formed tilted texels (§6, §8, §15.6)."""
+    t = np.tile(np.array([0.3, 0.2, 0.93], np.float32), (4, 4, 1))
+    t[0, 1] = (0.0, 0.0, 0.0)
+    t[1, 2] = (np.nan, 0.1, 0.9)
+    t[2, 0] = (np.inf, 0.0, 1.0)
+    t[2, 3] = (0.0, 0.0, -1.0)
+    t[3, 1] = (-300.0, 100.0, 500.0)
+    t[1, 0] = (0.0, -np.inf, -np.inf)
+    return tx.exr_bytes({c: t[..., k] for k, c in enumerate("RGB")})
+
+
+def _tilt8() -> bytes:
+    """Every texel tilted 45° towards +T' (the floor's +x)."""
+    v = np.array([math.sqrt(0.5), 0.0, math.sqrt(0.5)])
+    return tx.png8_bytes(np.broadcast_to(tx.encode8(v), (2, 2, 3)).copy())
+
+
+def _corrupt_png() -> bytes:
+    return b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 4
+
+
+#: looks/maps/<name> -> bytes
+LOOK_MAPS: dict[str, Callable[[], bytes]] = {
+    "bumps16.png": _bumps16,
+    "bumps_float.exr": _bumps_float,
+    "bumps_half_xyz.exr": _bumps_half_xyz,
+    "flat8.png": _flat8,
+    "ridges8.png": _ridges8,
+    "height16_rgb.png": _height16_rgb,
+    "height.exr": _height_exr,
+    "wrap_tiny.exr": _wrap_tiny,
+    "bad_texels.exr": _bad_texels,
+    "bumps8.png": _bumps8,
+    "corrupt.png": _corrupt_png,
+}
+
+# ----------------------------------------------------------------------------------------------
+# Scenes
+
+
+def _key_light(samples: int = 64, index: int = 0, **kw) -> Light:
+    args = dict(center=(0.3, 1.0, -2.5), emit=(0.0, -1.0, 0.6), radius=0.3, samples=samples, seed=11 + index,
+                intensity=4.0, color=(1.0, 0.95, 0.85))
+    args.update(kw)
+    return disc_light("Key", index, **args)
+
+
+def _occluder() -> Rect:
+    return Rect((-0.55, 0.45, -1.6), (0.45, 0.0, 0.0), (0.0, 0.0, -0.45), 0)
+
+
+def _floor_rects(split: str) -> list[Rect]:
+    """The floor y = 0, x in [-1.5, 1.5], z in [-3, 0.5]; 'one' surface, or 'two' halves at x = 0.1."""
+    if split == "one":
+        return [Rect((-1.5, 0.0, 0.5), (3.0, 0.0, 0.0), (0.0, 0.0, -3.5), 1, uv_span=(3.0, 3.5))]
+    return [Rect((-1.5, 0.0, 0.5), (1.6, 0.0, 0.0), (0.0, 0.0, -3.5), 1, uv_span=(1.6, 3.5)),
+            Rect((0.1, 0.0, 0.5), (1.4, 0.0, 0.0), (0.0, 0.0, -3.5), 2, uv0=(1.6, 0.0), uv_span=(1.4, 3.5))]
+
+
+def floor_scene(res=(16, 12), ss=(1, 1), page: int = 4, lights: list[Light] | None = None, split: str = "one",
+                occluder: bool = True, precision: dict | None = None, mats: tuple[Material, ...] | None = None,
+                eye=(0.0, 1.2, 1.0), target=(0.0, 0.0, -1.0), vfov: float = 60.0, maps: dict | None = None,
+                normal_map: str | None = None, visibility=None) -> Scene:
+    rects = _floor_rects(split)
+    if occluder:
+        rects.append(_occluder())
+    if split == "one":
+        surfaces = [Surface("Floor", 1, mats[0] if mats else FLOOR_MAT, normal_map=normal_map)]
+    else:
+        m = mats or (LEFT_MAT, RIGHT_MAT)
+        surfaces = [Surface("Left", 1, m[0], normal_map=normal_map), Surface("Right", 2, m[1])]
+    sc = Scene(look_at(eye, target, res, vfov), res, rects, lights or [_key_light()], surfaces, ss[0], ss[1], page,
+               maps=maps or {}, visibility=visibility)
+    if precision:
+        sc.precision = dict(precision)
+    return sc
+
+
+def wall_scene(res=(24, 18), ss=(2, 2), page: int = 8, normal_map: str | None = None, height_map: str | None = None,
+               height_scale: float = 1.0, maps: dict | None = None) -> Scene:
+    """A back wall z = -2 (surface 1, UV 3 x 2 units) over a floor (surface 2), a disc light whose
+    mirror highlight lands on the wall."""
+    rects = [Rect((-1.5, 0.0, -2.0), (3.0, 0.0, 0.0), (0.0, 2.0, 0.0), 1, uv_span=(3.0, 2.0)),
+             Rect((-1.5, 0.0, 0.5), (3.0, 0.0, 0.0), (0.0, 0.0, -2.5), 2, uv_span=(3.0, 2.5))]
+    light = disc_light("Lamp", 0, center=(0.4, 1.6, -0.6), emit=(-0.1, -0.3, -1.0), radius=0.25, samples=64, seed=5,
+                       intensity=3.0)
+    surfaces = [Surface("Wall", 1, WALL_MAT, normal_map=normal_map, height_map=height_map, height_scale=height_scale),
+                Surface("Floor", 2, FLOOR_MAT)]
+    return Scene(look_at((0.0, 1.0, 1.2), (0.0, 0.8, -2.0), res, 60.0), res, rects, [light], surfaces, ss[0], ss[1],
+                 page, maps=maps or {})
+
+
+def _three_lights() -> list[Light]:
+    return [
+        _key_light(48),
+        rect_light("Strip", 1, center=(-0.6, 1.1, -1.3), emit=(0.4, -1.0, 0.2), width=0.9, height=0.25, samples=40,
+                   seed=21, intensity=3.0, color=(0.6, 0.75, 1.0), spin_deg=25.0),
+        disc_light("Fill", 2, center=(1.2, 0.6, -0.4), emit=(-1.0, -0.5, -0.6), radius=0.15, samples=33, seed=22,
+                   intensity=6.0, color=(0.5, 1.0, 0.6)),
+    ]
+
+
+def _room_like() -> Scene:
+    """Floor, back wall and left wall: three surfaces with different default materials."""
+    res = (18, 14)
+    rects = [Rect((-1.5, 0.0, 0.5), (3.0, 0.0, 0.0), (0.0, 0.0, -3.5), 1, uv_span=(3.0, 3.5)),
+             Rect((-1.5, 0.0, -3.0), (3.0, 0.0, 0.0), (0.0, 2.0, 0.0), 2, uv_span=(3.0, 2.0)),
+             Rect((-1.5, 0.0, 0.5), (0.0, 0.0, -3.5), (0.0, 2.0, 0.0), 3, uv_span=(3.5, 2.0)),
+             _occluder()]
+    lights = [_key_light(48), disc_light("Side", 1, center=(-1.0, 1.5, -1.0), emit=(-0.3, -0.4, -1.0), radius=0.2,
+                                         samples=32, seed=31, intensity=2.5, color=(1.0, 0.8, 0.7))]
+    surfaces = [Surface("Floor", 1, FLOOR_MAT), Surface("BackWall", 2, WALL_MAT), Surface("LeftWall", 3, SIDE_MAT)]
+    return Scene(look_at((0.3, 1.2, 1.0), (-0.2, 0.5, -1.5), res, 65.0), res, rects, lights, surfaces, 1, 1, 4)
+
+
+def _far_scene(offset=(0.0, 0.0, 0.0)) -> Scene:
+    """A compact scene for half-precision positions: camera-relative |x| <= 3.3, light >= 2.7 away,
+    so half rounding stays below 1e-3 of the light distance (RB-GB-009)."""
+    res = (16, 12)
+    rects = [Rect((-1.0, 0.0, 0.3), (2.0, 0.0, 0.0), (0.0, 0.0, -2.3), 1, uv_span=(2.0, 2.3)),
+             Rect((-0.4, 0.6, -0.7), (0.35, 0.0, 0.0), (0.0, 0.0, -0.35), 0)]
+    light = disc_light("High", 0, center=(0.2, 3.0, -1.0), emit=(0.0, -1.0, 0.15), radius=0.3, samples=64, seed=41,
+                       intensity=12.0)
+    mat = Material((0.6, 0.5, 0.4), 0.8, 0.04, 400.0)
+    sc = Scene(look_at((0.0, 1.0, 1.0), (0.0, 0.0, -0.8), res, 60.0), res, rects, [light], [Surface("Floor", 1, mat)],
+               1, 1, 4, precision={"position": "half", "normal": "half", "tangent": "half", "uv": "float"})
+    return translate_scene(sc, offset) if any(offset) else sc
+
+
+def _grazing_view() -> Scene:
+    res = (16, 12)
+    rects = [Rect((-2.0, 0.0, 0.5), (4.0, 0.0, 0.0), (0.0, 0.0, -30.0), 1, uv_span=(4.0, 30.0))]
+    light = rect_light("Low", 0, center=(0.0, 0.3, -16.0), emit=(0.0, -0.05, 1.0), width=3.0, height=0.5, samples=64,
+                       seed=51, intensity=20.0)
+    mat = Material((0.5, 0.5, 0.5), 1.0, 0.04, 200.0)
+    return Scene(look_at((0.0, 0.02, 1.0), (0.0, 0.0, -10.0), res, 12.0), res, rects, [light],
+                 [Surface("Floor", 1, mat)], 1, 1, 4)
+
+
+def _grazing_light() -> Scene:
+    light = rect_light("Horizon", 0, center=(0.0, 0.004, -3.5), emit=(0.0, 0.0, 1.0), width=2.0, height=0.006,
+                       samples=64, seed=61, intensity=1e5)
+    return floor_scene(lights=[light], occluder=False, mats=(Material((0.6, 0.5, 0.4), 0.6, 0.04, 80.0),))
+
+
+def _touching_parallel() -> Scene:
+    light = disc_light("Touch", 0, center=(0.2, 2e-4, -1.0), emit=(0.0, -1.0, 0.0), radius=0.4, samples=64, seed=71,
+                       intensity=1000.0)
+    return floor_scene(lights=[light], occluder=False)
+
+
+def _touching_edge() -> Scene:
+    # a 0.6 x 0.4 rect tilted 60° from the floor, its lower edge 2e-4 above the floor (scene size ~2)
+    tilt = math.radians(60.0)
+    emit = (0.0, -math.cos(tilt), math.sin(tilt))
+    centre_y = 2e-4 + 0.2 * math.sin(tilt)
+    light = rect_light("Lean", 0, center=(0.0, centre_y, -1.6 - 0.2 * math.cos(tilt)), emit=emit, width=0.6,
+                       height=0.4, samples=64, seed=72, intensity=2.0)
+    return floor_scene(lights=[light], occluder=False)
+
+
+def _sample_at_point() -> BundleData:
+    """One light sample coincides exactly with a stored subsample position (dist = 0, §11/§15.3):
+    dyadic numbers make the camera-relative values exact in float32 as well as float64."""
+    pts = np.array([[0.0625, -0.125], [0.1, 0.05], [-0.15, 0.02], [0.2, -0.1], [-0.05, 0.11], [0.22, 0.1]])
+    light = rect_light("Standing", 0, center=(0.25, 0.125, -1.0), emit=(0.0, 0.0, 1.0), width=0.5, height=0.25,
+                       samples=len(pts), seed=0, intensity=2.0, sample_points=pts)
+    sc = floor_scene(lights=[light], occluder=False, eye=(0.0, 1.0, 2.0), target=(0.0, 0.0, -1.0),
+                     visibility=lambda li, X, Y: np.ones((len(X), len(Y)), bool))
+    data = build(sc)
+    c = sc.camera.transform[:3, 3]
+    world = light.transform @ np.array([pts[0, 0], pts[0, 1], 0.0, 1.0])
+    y = world[:3] - c
+    P = data.geometry.P
+    cov = data.geometry.surface_id != 0
+    d = np.where(cov, np.linalg.norm(P.astype(np.float64) - y, axis=-1), np.inf)
+    j, i = np.unravel_index(int(np.argmin(d)), d.shape)
+    P[j, i] = y.astype(np.float32)
+    if not np.array_equal(P[j, i].astype(np.float64), y):
+        raise AssertionError("sample position is not exact in float32")
+    return data
+
+
+def _mirror_lobe() -> BundleData:
+    """Two surfaces for the shininess extremes, lit by a small disc whose sample 0 sits exactly in
+    the mirror direction of one subsample (pixel (8, 6)): there n.h = 1 up to rounding, so the
+    shininess-1e5 lobe (half-width ~4e-3 rad) is hit at its peak instead of being missed."""
+    placeholder = floor_scene(split="two")
+    g = build(placeholder).geometry
+    x = g.P[6, 8].astype(np.float64)
+    N = g.N[6, 8].astype(np.float64)
+    wo = -x / np.linalg.norm(x)
+    r = 2 * np.dot(N, wo) * N - wo
+    c = placeholder.camera.transform[:3, 3]
+    rng = np.random.default_rng(101)
+    # sample 0 on the mirror direction; samples 1-6 on the lobe's flank (half-vector angles 1.3e-3 to
+    # 3.8e-3 rad, where D falls to exp(-0.08) .. exp(-0.7) of its peak); the rest anywhere on the disc
+    flank = [(r_ * math.cos(a), r_ * math.sin(a)) for r_, a in
+             ((0.002, 0.3), (0.003, 2.0), (0.004, 3.5), (0.005, 4.4), (0.006, 5.5), (0.0045, 1.1))]
+    pts = np.concatenate([[[0.0, 0.0]], flank, disc_samples(9, 0.06, rng)])
+    light = disc_light("Mirror", 0, center=tuple(c + x + 0.8 * r), emit=tuple(-r), radius=0.06, samples=16, seed=0,
+                       intensity=3.0, sample_points=pts)
+    fill = _key_light(32, index=1, intensity=1.0)
+    return build(floor_scene(split="two", lights=[light, fill]))
+
+
+def _behind() -> Scene:
+    """Only 'Front' may light the floor: 'Below' is under it (N.wi < 0), 'Away' emits away from it
+    (cos_l < 0, one-sided lights) and 'Horizon' is just below the floor's plane where the 45° normal
+    map would face it (n.wi > 0 but N.wi < 0: a bump must not let light in from behind)."""
+    lights = [
+        _key_light(32, index=0, intensity=2.0),
+        disc_light("Below", 1, center=(-0.3, -0.6, -1.2), emit=(0.0, 1.0, 0.0), radius=0.3, samples=32, seed=81,
+                   intensity=4.0),
+        disc_light("Away", 2, center=(0.5, 0.7, -1.0), emit=(0.0, 1.0, 0.2), radius=0.3, samples=32, seed=82,
+                   intensity=4.0),
+        rect_light("Horizon", 3, center=(4.0, -0.4, -1.2), emit=(-1.0, 0.0, 0.0), width=2.0, height=0.5, samples=32,
+                   seed=83, intensity=8.0),
+    ]
+    return floor_scene(lights=lights, occluder=False, normal_map="maps/tilt8.png", maps={"maps/tilt8.png": _tilt8()})
+
+
+def _tangent_near_normal() -> Scene:
+    # |N.T| = 0.9985 before half rounding (<= 0.999 after it, RB-GB-007)
+    c = 0.9985
+    T = np.array([math.sqrt(1 - c * c), c, 0.0])
+
+    def shading(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.tile([0.0, 1.0, 0.0], (len(X), 1)), np.tile(T, (len(X), 1))
+
+    sc = floor_scene(normal_map="maps/bumps8.png", maps={"maps/bumps8.png": _bumps8()})
+    sc.rects[0].shading = shading
+    return sc
+
+
+def _visibility_split(li: int, X: np.ndarray, Y: np.ndarray):
+    """Light 1 is blocked for x < -0.2 (a prescribed wall); light 0 is ray cast."""
+    if li == 0:
+        return None
+    return np.broadcast_to((X[:, 0] >= -0.2)[:, None], (len(X), len(Y))).copy()
+
+
+def _per_light_classes() -> BundleData:
+    lights = [_key_light(40), disc_light("Wall", 1, center=(-0.2, 1.4, -0.8), emit=(0.0, -1.0, 0.0), radius=0.2,
+                                         samples=24, seed=91, intensity=2.0, color=(0.7, 0.8, 1.0))]
+    return build(floor_scene(lights=lights, visibility=_visibility_split))
+
+
+def _padding_bits() -> BundleData:
+    """40 samples (2 words, 24 padding bits): set every don't-care bit to 1 — padding bits
+    (RB-VIS-009: readers MUST ignore them), bits of uncovered subsamples and spatial padding."""
+    sc = floor_scene(res=(15, 11), lights=[_key_light(40)], page=4)
+    data = build(sc)
+    vis = data.visibility[0]
+    pool = vis.pool
+    pool[..., -1] |= np.uint32(~np.uint32((1 << 8) - 1))
+    p = data.page_size
+    cov = data.geometry.surface_id != 0
+    hs, ws = cov.shape
+    for py, px in np.argwhere(vis.page_class == 2):
+        page = pool[int(vis.page_index[py, px])]
+        for r in range(p):
+            for cc in range(p):
+                y, x = py * p + r, px * p + cc
+                if y >= hs or x >= ws or not cov[y, x]:
+                    page[r, cc] = 0xFFFFFFFF
+    return data
+
+
+def _room(**kw) -> BundleData:
+    """make_room with a base look whose numbers are exactly the float32 defaults stored in the
+    manifest, so the base look and the defaults are identical inputs (composite/delta-identity)."""
+    data = synthetic.make_room(**kw)
+    f32 = lambda v: float(np.float32(v))  # noqa: E731
+    for s in data.surfaces:
+        m = s.material
+        s.material = Material(tuple(f32(v) for v in m.base_color), f32(m.reflectivity), f32(m.r0), f32(m.shininess))
+        e = data.base_look["surfaces"][s.name]
+        e.update(baseColor=list(s.material.base_color), reflectivity=s.material.reflectivity, r0=s.material.r0,
+                 shininess=s.material.shininess)
+    return data
+
+
+def _with_beauty(data: BundleData) -> BundleData:
+    """Attach a smooth synthetic beauty and a base look (the defaults), for negative cases needing
+    composite:delta."""
+    W, H = data.resolution
+    yy, xx = np.mgrid[0:H, 0:W]
+    data.beauty = np.stack([0.1 + 0.01 * xx, 0.1 + 0.01 * yy, np.full_like(xx, 0.12, dtype=float)], -1).astype(np.float32)
+    data.base_look = {"relightLook": "1.0",
+                      "surfaces": {s.name: {"shininess": float(np.float32(s.material.shininess))} for s in data.surfaces}}
+    return data
+
+
+def _neg_base() -> BundleData:
+    lights = [_key_light(24), rect_light("Strip", 1, center=(-0.6, 1.1, -1.3), emit=(0.4, -1.0, 0.2), width=0.9,
+                                         height=0.25, samples=8, seed=21, intensity=3.0)]
+    sc = floor_scene(res=(8, 6), lights=lights, normal_map="maps/bumps8.png", maps={"maps/bumps8.png": _bumps8()})
+    return _with_beauty(build(sc))
+
+
+# ----------------------------------------------------------------------------------------------
+# Mutations for negative bundles (one defect each)
+
+
+def _edit_text(path: Path, old: str, new: str) -> None:
+    p = path / "bundle.usda"
+    s = p.read_text()
+    if old not in s:
+        raise ValueError(f"{old!r} not in {p}")
+    p.write_text(s.replace(old, new, 1))
+
+
+def _edit_exr(path: Path, rel: str, fn: Callable[[dict], None]) -> None:
+    from relight.exrio import parse_header, read_channels, write_exr
+
+    data = (path / rel).read_bytes()
+    ch = read_channels(data, parse_header(data))
+    fn(ch)
+    write_exr(path / rel, ch)
+
+
+def _edit_layer(path: Path, fn: Callable) -> None:
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(str(path / "bundle.usda"))
+    fn(layer)
+    layer.Save()
+
+
+def _mut_version(p: Path) -> None:
+    _edit_text(p, 'specVersion = "1.0.0"', 'specVersion = "2.0.0"')
+
+
+def _mut_feature(p: Path) -> None:
+    _edit_text(p, '"light:disk"', '"light:disk", "light:sphere"')
+
+
+def _mut_undeclared(p: Path) -> None:
+    _edit_text(p, '"light:rect", ', "")
+
+
+def _mut_page_past_pool(p: Path) -> None:
+    def f(ch: dict) -> None:
+        cls, idx = ch["L000.class"], ch["L000.page"]
+        y, x = np.argwhere(cls == 2)[0]
+        idx[y, x] = 7  # the pool has fewer pages
+    _edit_exr(p, "visibility/page_table.exr", f)
+
+
+def _mut_nan(p: Path) -> None:
+    def f(ch: dict) -> None:
+        y, x = np.argwhere(ch["surface_id"] != 0)[3]
+        ch["P.X"][y, x] = np.nan
+    _edit_exr(p, "gbuffer/geometry.exr", f)
+
+
+def _mut_normals(p: Path) -> None:
+    def f(ch: dict) -> None:
+        for c in ("N.X", "N.Y", "N.Z"):
+            ch[c] = (ch[c] * 1.5).astype(ch[c].dtype)
+    _edit_exr(p, "gbuffer/geometry.exr", f)
+
+
+def _mut_no_camera(p: Path) -> None:
+    def f(layer) -> None:
+        del layer.GetPrimAtPath("/Bundle").nameChildren["Camera"]
+    _edit_layer(p, f)
+
+
+def _mut_truncate(p: Path) -> None:
+    f = p / "gbuffer" / "geometry.exr"
+    b = f.read_bytes()
+    f.write_bytes(b[: len(b) // 2])
+
+
+def _mut_missing_map(p: Path) -> None:
+    (p / "maps" / "bumps8.png").unlink()
+
+
+def _mut_escape(p: Path) -> None:
+    def f(layer) -> None:
+        d = dict(layer.customLayerData)
+        rl = dict(d["relight"])
+        look = json.loads(rl["baseLook"])
+        look["surfaces"]["Floor"]["normalMap"] = "../outside.png"
+        rl["baseLook"] = json.dumps(look, sort_keys=True)
+        d["relight"] = rl
+        layer.customLayerData = d
+    _edit_layer(p, f)
+
+
+# ----------------------------------------------------------------------------------------------
+# Bundles
+
+BUNDLES: dict[str, BundleRecipe] = {
+    # lights
+    "floor-disc": BundleRecipe(lambda: build(floor_scene())),
+    "floor-rect": BundleRecipe(lambda: build(floor_scene(lights=[rect_light(
+        "Panel", 0, center=(-0.2, 1.2, -1.5), emit=(0.3, -1.0, 0.4), width=0.8, height=0.3, samples=64, seed=12,
+        intensity=5.0, spin_deg=20.0)]))),
+    "floor-three-lights": BundleRecipe(lambda: build(floor_scene(lights=_three_lights()))),
+    "floor-radiance": BundleRecipe(lambda: build(floor_scene(lights=[
+        _key_light(48, normalize=True, exposure=1.5, scale=2.5, radius=0.12, spin_deg=30.0, color=(1.0, 0.8, 0.6),
+                   intensity=3.0),
+        rect_light("Dim", 1, center=(-0.7, 0.9, -1.0), emit=(0.5, -1.0, -0.2), width=0.8, height=0.6, samples=32,
+                   seed=13, intensity=4.0, exposure=-1.0, scale=0.5)]))),
+    # visibility
+    "floor-classes": BundleRecipe(lambda: build(floor_scene(page=2))),
+    "floor-per-light": BundleRecipe(_per_light_classes),
+    "floor-edge-pages": BundleRecipe(lambda: build(floor_scene(res=(17, 11), ss=(2, 2), page=5))),
+    "floor-padding-bits": BundleRecipe(_padding_bits),
+    "floor-page1": BundleRecipe(lambda: build(floor_scene(res=(8, 6), page=1, lights=[_key_light(36)]))),
+    # materials
+    "room-like": BundleRecipe(lambda: build(_room_like())),
+    # maps
+    "wall": BundleRecipe(lambda: build(wall_scene())),
+    "wall-normal8": BundleRecipe(lambda: build(wall_scene(normal_map="maps/bumps8_rgba.png",
+                                                          maps={"maps/bumps8_rgba.png": _bumps8_rgba()}))),
+    "wall-height8": BundleRecipe(lambda: build(wall_scene(height_map="maps/height8.png", height_scale=4.0,
+                                                          maps={"maps/height8.png": _height8()}))),
+    # supersampling
+    "ss-2-2": BundleRecipe(lambda: build(floor_scene(res=(12, 9), ss=(2, 2), split="two"))),
+    "ss-1-3": BundleRecipe(lambda: build(floor_scene(res=(10, 8), ss=(1, 3), split="two", page=3,
+                                                     normal_map="maps/bumps8.png", maps={"maps/bumps8.png": _bumps8()}))),
+    "ss-4-2": BundleRecipe(lambda: build(floor_scene(res=(8, 6), ss=(4, 2), split="two", page=8))),
+    "ss-16-2": BundleRecipe(lambda: build(floor_scene(res=(3, 2), ss=(16, 2), split="two", page=16, vfov=25.0,
+                                                      target=(0.0, 0.0, -1.5), lights=[_key_light(16)]))),
+    # precision
+    "floor-float": BundleRecipe(lambda: build(floor_scene(precision={"position": "float", "normal": "float",
+                                                                     "tangent": "float", "uv": "float"}))),
+    "floor-half": BundleRecipe(lambda: build(_far_scene())),
+    # composite (the analytic room)
+    "room": BundleRecipe(lambda: _room(width=16, height=20, samples=32, page_size=8, rect_light=True)),
+    "room-curved-split": BundleRecipe(lambda: _room(width=12, height=16, ss_geometry=1, ss_uv=2, samples=24,
+                                                    page_size=6, curved=True)),
+    # extremes
+    "grazing-view": BundleRecipe(lambda: build(_grazing_view())),
+    "grazing-light": BundleRecipe(lambda: build(_grazing_light())),
+    "touching-parallel": BundleRecipe(lambda: build(_touching_parallel())),
+    "touching-edge": BundleRecipe(lambda: build(_touching_edge())),
+    "sample-at-point": BundleRecipe(_sample_at_point),
+    "tiny-light": BundleRecipe(lambda: build(floor_scene(lights=[_key_light(
+        16, center=(0.2, 1.0, -1.2), emit=(0.0, -1.0, 0.3), radius=1e-5, normalize=True, intensity=2.0)]))),
+    "huge-light": BundleRecipe(lambda: build(floor_scene(lights=[_key_light(
+        256, center=(0.0, 50.0, -1.0), emit=(0.0, -1.0, 0.0), radius=1e4, intensity=20.0)]))),
+    "floor-two-materials": BundleRecipe(lambda: build(floor_scene(split="two"))),
+    "mirror-lobe": BundleRecipe(_mirror_lobe),
+    "behind": BundleRecipe(lambda: build(_behind())),
+    "tangent-near-normal": BundleRecipe(lambda: build(_tangent_near_normal())),
+    "far-from-origin": BundleRecipe(lambda: build(_far_scene((8000.0, 0.0, -6000.0)))),
+    "one-pixel": BundleRecipe(lambda: build(floor_scene(res=(1, 1), ss=(2, 2), vfov=8.0, target=(-0.3, 0.0, -1.8)))),
+    "one-sample": BundleRecipe(lambda: build(floor_scene(lights=[_key_light(1)]))),
+    "samples-4096": BundleRecipe(lambda: build(floor_scene(res=(4, 3), page=2, lights=[_key_light(4096)],
+                                                           target=(-0.3, 0.0, -1.8), vfov=25.0))),
+    # negative
+    "neg-base": BundleRecipe(_neg_base),
+    "neg-version-too-new": BundleRecipe(base="neg-base", mutate=_mut_version),
+    "neg-unknown-feature": BundleRecipe(base="neg-base", mutate=_mut_feature),
+    "neg-undeclared-feature": BundleRecipe(base="neg-base", mutate=_mut_undeclared),
+    "neg-page-past-pool": BundleRecipe(base="neg-base", mutate=_mut_page_past_pool),
+    "neg-nan-position": BundleRecipe(base="neg-base", mutate=_mut_nan),
+    "neg-normals-not-unit": BundleRecipe(base="neg-base", mutate=_mut_normals),
+    "neg-no-camera": BundleRecipe(base="neg-base", mutate=_mut_no_camera),
+    "neg-truncated-geometry": BundleRecipe(base="neg-base", mutate=_mut_truncate),
+    "neg-missing-default-map": BundleRecipe(base="neg-base", mutate=_mut_missing_map),
+    "neg-base-look-escapes": BundleRecipe(base="neg-base", mutate=_mut_escape),
+}
+
+# ----------------------------------------------------------------------------------------------
+# Looks (looks/<name>.json; map paths relative to looks/)
+
+_ROOM_SURFACES = ("Floor", "BackWall", "LeftWall", "RightWall")
+
+
+def _room_identity_look() -> dict:
+    data = _room(width=16, height=20, samples=1, page_size=8, rect_light=True, with_beauty=True)
+    # samples do not change the base look numbers; only the materials matter here
+    return {"relightLook": "1.0", "surfaces": {
+        n: {k: v for k, v in e.items() if k in ("baseColor", "reflectivity", "r0", "shininess")}
+        for n, e in data.base_look["surfaces"].items()}}
+
+
+LOOKS: dict[str, dict | str | Callable[[], dict]] = {
+    "empty": {"relightLook": "1.0"},
+    "multipliers": {"relightLook": "1.0", "lights": {
+        "Key": {"colorMultiplier": [0.5, 1.0, 2.0], "intensityMultiplier": 1.5},
+        "Strip": {"intensityMultiplier": 0.0}}},
+    "normal16": {"relightLook": "1.0", "surfaces": {"Wall": {"normalMap": "maps/bumps16.png"}}},
+    "normal-float": {"relightLook": "1.0", "surfaces": {"Wall": {"normalMap": "maps/bumps_float.exr"}}},
+    "normal-half-xyz": {"relightLook": "1.0", "surfaces": {"Wall": {"normalMap": "maps/bumps_half_xyz.exr"}}},
+    "flat8": {"relightLook": "1.0", "surfaces": {"Wall": {"normalMap": "maps/flat8.png", "shininess": 2000.0}}},
+    "flat8-none": {"relightLook": "1.0", "surfaces": {"Wall": {"shininess": 2000.0}}},
+    "height16-rgb": {"relightLook": "1.0", "surfaces": {"Wall": {"heightMap": "maps/height16_rgb.png",
+                                                                  "heightScale": -3.0}}},
+    "height-exr": {"relightLook": "1.0", "surfaces": {"Wall": {"heightMap": "maps/height.exr", "heightScale": 0.5}}},
+    "normal-over-height": {"relightLook": "1.0", "surfaces": {"Wall": {"normalMap": "maps/bumps16.png",
+                                                                        "heightMap": None}}},
+    "uv-transform": {"relightLook": "1.0", "surfaces": {"Wall": {
+        "normalMap": "maps/ridges8.png", "uvTransform": {"scale": [2.0, 1.5], "rotationDeg": 30.0,
+                                                         "offset": [0.25, -0.5]}}}},
+    "uv-rotate-90": {"relightLook": "1.0", "surfaces": {"Wall": {
+        "normalMap": "maps/ridges8.png", "uvTransform": {"rotationDeg": 90.0}}}},
+    "wrap-bilinear": {"relightLook": "1.0", "surfaces": {"Wall": {
+        "normalMap": "maps/wrap_tiny.exr", "uvTransform": {"scale": [0.5, 0.5], "offset": [-2.3, -1.6]}}}},
+    "bad-texels": {"relightLook": "1.0", "surfaces": {"Wall": {
+        "normalMap": "maps/bad_texels.exr", "uvTransform": {"scale": [1.5, 2.0]}}}},
+    "shininess-0": {"relightLook": "1.0", "surfaces": {"Left": {"shininess": 0.0, "reflectivity": 1.0},
+                                                        "Right": {"shininess": 0.0}}},
+    "shininess-1e5": {"relightLook": "1.0", "surfaces": {"Left": {"shininess": 1e5, "reflectivity": 1.0},
+                                                          "Right": {"shininess": 1e5, "reflectivity": 0.5}}},
+    "r0-0-1": {"relightLook": "1.0", "surfaces": {"Left": {"r0": 0.0, "reflectivity": 1.0},
+                                                   "Right": {"r0": 1.0, "reflectivity": 1.0}}},
+    "reflectivity-0-1": {"relightLook": "1.0", "surfaces": {"Left": {"reflectivity": 0.0},
+                                                             "Right": {"reflectivity": 1.0, "shininess": 80.0}}},
+    "room-identity": _room_identity_look,
+    "room-changes": {"relightLook": "1.0", "surfaces": {
+        "Floor": {"baseColor": [0.3, 0.35, 0.5], "reflectivity": 0.8},
+        "BackWall": {"normalMap": "maps/bumps8.png", "uvTransform": {"scale": [4.0, 4.0]}},
+        "LeftWall": {"shininess": 20.0}},
+        "lights": {"Window": {"colorMultiplier": [1.0, 0.8, 0.6]}, "CeilingLight": {"intensityMultiplier": 0.5}}},
+    "room-curved": {"relightLook": "1.0", "surfaces": {
+        "BackWall": {"baseColor": [0.8, 0.5, 0.3], "uvTransform": {"rotationDeg": 45.0, "scale": [2.0, 2.0]}},
+        "Floor": {"heightMap": "maps/height16_rgb.png", "heightScale": 2.0}}},
+    # negative looks
+    "neg-not-json": '{"relightLook": "1.0", "surfaces": {"Floor": {"shininess": 10.0}',
+    "neg-nan-number": '{"relightLook": "1.0", "surfaces": {"Floor": {"shininess": NaN}}}',
+    "neg-unknown-member": {"relightLook": "1.0", "surfaces": {"Floor": {"shinyness": 10.0}}},
+    "neg-unknown-surface": {"relightLook": "1.0", "surfaces": {"Ceiling": {"shininess": 10.0}}},
+    "neg-missing-map": {"relightLook": "1.0", "surfaces": {"Floor": {"normalMap": "maps/does_not_exist.png"}}},
+    "neg-corrupt-map": {"relightLook": "1.0", "surfaces": {"Floor": {"normalMap": "maps/corrupt.png"}}},
+    "neg-both-maps": {"relightLook": "1.0", "surfaces": {"Wall": {"normalMap": "maps/bumps16.png"}}},
+}
+
+# ----------------------------------------------------------------------------------------------
+# Cases
+
+_S = "shading.md#"
+_B = "bundle.md#"
+_K = "look.md#"
+_EST = (_S + "11-monte-carlo-estimator", _S + "12-supersample-resolve", _S + "9-light-geometry-and-radiance")
+_BRDF = _S + "10-brdf"
+
+
+def _c(id: str, description: str, bundle: str, look: str = "empty", spec: tuple[str, ...] = (), **kw) -> CaseSpec:
+    return CaseSpec(id=id, description=description, bundle=bundle, look=look, spec=tuple(spec), **kw)
+
+
+def _neg(id: str, description: str, bundle: str, rules: tuple[str, ...], look: str = "empty", mode: str = "direct",
+         spec: tuple[str, ...] = ()) -> CaseSpec:
+    if look != "empty":
+        spec = (_K + "8-errors",) + tuple(spec)
+    return CaseSpec(id=id, description=description, bundle=bundle, look=look, mode=mode, expect="reject",
+                    rules=rules, spec=tuple(spec) + rules, tolerance=0.0, tolerance_reason="n/a (must be rejected)")
+
+
+_GRAZE = dict(tolerance=TOL_GRAZING, tolerance_reason="TOL_GRAZING")
+_NEAR = dict(tolerance=TOL_NEAR_CONTACT, tolerance_reason="TOL_NEAR_CONTACT")
+
+CASES: list[CaseSpec] = [
+    # -- lights
+    _c("lights/disc", "one DiskLight over a floor with a floating occluder", "floor-disc",
+       spec=_EST + (_S + "2-inputs-of-a-shading-subsample", _B + "63-emission-area-and-radiance", _B + "64-samples",
+                    _BRDF)),
+    _c("lights/rect", "one tilted, spun RectLight (0.8 x 0.3)", "floor-rect",
+       spec=_EST + (_B + "62-transform", _B + "63-emission-area-and-radiance")),
+    _c("lights/several", "three lights (disc, rect, disc) of different colors and sample counts (48, 40, 33)",
+       "floor-three-lights", spec=_EST + (_B + "92-page-table-visibilitypage_tableexr",)),
+    _c("lights/radiance", "normalize=true with exposure 1.5 and transform scale 2.5; normalize=false, exposure -1, "
+       "scale 0.5", "floor-radiance", spec=(_S + "9-light-geometry-and-radiance", _B + "62-transform",
+                                            _B + "63-emission-area-and-radiance", "RB-LIT-005")),
+    _c("lights/multipliers", "look colorMultiplier/intensityMultiplier on one light, intensityMultiplier 0 switches "
+       "another off", "floor-three-lights", "multipliers", spec=(_K + "4-light-entries", _S + "9-light-geometry-and-radiance")),
+    # -- visibility
+    _c("visibility/page-classes", "pageSize 2: occluded (umbra and empty), lit and mixed pages of one light",
+       "floor-classes", spec=(_B + "92-page-table-visibilitypage_tableexr", _B + "93-page-pool-visibilitylight_nnnexr",
+                              _B + "65-sample--bit", "RB-VIS-002", "RB-VIS-003")),
+    _c("visibility/per-light-classes", "two lights with different page classes on the same pages", "floor-per-light",
+       spec=(_B + "9-visibility", _B + "92-page-table-visibilitypage_tableexr")),
+    _c("visibility/edge-pages", "17x11 pixels, ss 2, pageSize 5: edge pages extend past the G-buffer",
+       "floor-edge-pages", spec=(_B + "91-pages", _B + "94-padding-and-dont-care-bits", _B + "96-worked-example-finding-a-bit")),
+    _c("visibility/dont-care-bits", "40 samples; padding bits, bits of uncovered subsamples and spatial padding all "
+       "set to 1: a reader must ignore them", "floor-padding-bits",
+       spec=(_B + "94-padding-and-dont-care-bits", "RB-VIS-009", _B + "65-sample--bit")),
+    _c("visibility/page-size-1", "pageSize 1: every subsample is its own page", "floor-page1",
+       spec=(_B + "91-pages", "RB-VIS-008")),
+    # -- materials
+    _c("materials/surfaces", "floor, back wall and left wall with different default materials, two lights",
+       "room-like", spec=(_B + "7-surfaces", _BRDF, _K + "5-effective-material")),
+    # -- maps
+    _c("maps/none", "the wall scene without any map (baseline of the map cases)", "wall",
+       spec=(_S + "8-perturbed-normal", _BRDF)),
+    _c("maps/normal-png8-rgba", "default normal map binding, 8-bit RGBA PNG with alpha 0.3 (alpha is ignored)",
+       "wall-normal8",
+       spec=(_S + "6-normal-maps", _S + "5-texture-addressing-and-filtering", _S + "3-tangent-frame",
+             _S + "8-perturbed-normal", _B + "7-surfaces")),
+    _c("maps/normal-png16", "normal map from the look, 16-bit PNG", "wall", "normal16",
+       spec=(_S + "6-normal-maps", _K + "6-paths")),
+    _c("maps/normal-exr-float", "normal map, FLOAT EXR R G B with non-unit texels (normalised)", "wall",
+       "normal-float", spec=(_S + "6-normal-maps",)),
+    _c("maps/normal-exr-half-xyz", "normal map, HALF EXR with channels X Y Z", "wall", "normal-half-xyz",
+       spec=(_S + "6-normal-maps", _S + "15-numerical-guidance")),
+    _c("maps/flat-png8-is-noop", "flat 8-bit map (128,128,255) at shininess 2000: identical to no map "
+       "(the seed's c/255*2-1 tilts it by 0.32°)", "wall", "flat8",
+       spec=(_S + "6-normal-maps", _S + "14-differences-from-the-seed-thesis")),
+    _c("maps/height-png8-default", "default height map binding, 8-bit gray PNG, heightScale 4", "wall-height8",
+       spec=(_S + "7-height-maps", _B + "7-surfaces")),
+    _c("maps/height-png16-rgb", "height map, 16-bit RGB PNG (first channel is the height), heightScale -3",
+       "wall", "height16-rgb", spec=(_S + "7-height-maps",)),
+    _c("maps/height-exr", "a look replacing the default height map by an EXR height map (channel Y)",
+       "wall-height8", "height-exr", spec=(_S + "7-height-maps", _K + "5-effective-material")),
+    _c("maps/normal-over-height", "a look replacing the default height map by a normal map (heightMap null)",
+       "wall-height8", "normal-over-height", spec=(_K + "5-effective-material", "RB-LOOK-004")),
+    _c("maps/uv-transform", "uvTransform scale (2, 1.5), rotation 30°, offset (0.25, -0.5) on an asymmetric map",
+       "wall", "uv-transform", spec=(_S + "4-uv-transform", _S + "8-perturbed-normal", _K + "3-surface-entries")),
+    _c("maps/uv-rotate-90", "uvTransform rotation 90° (the map's +x runs along -v)", "wall", "uv-rotate-90",
+       spec=(_S + "4-uv-transform", _S + "8-perturbed-normal")),
+    _c("maps/wrap-bilinear", "a 3x2-texel map magnified, negative UVs: repeat wrap and bilinear weights",
+       "wall", "wrap-bilinear", spec=(_S + "5-texture-addressing-and-filtering",)),
+    # -- supersampling
+    _c("supersampling/2-2", "ssGeometry 2, ssUV 2, two surfaces and an occluder edge inside pixels", "ss-2-2",
+       spec=(_B + "85-supersampling-shading-subsamples-and-coverage", _S + "12-supersample-resolve")),
+    _c("supersampling/split-1-3", "split, odd factor: ssGeometry 1, ssUV 3, with a normal map", "ss-1-3",
+       spec=(_B + "85-supersampling-shading-subsamples-and-coverage", "RB-GB-003")),
+    _c("supersampling/split-4-2", "split: ssGeometry 4 > ssUV 2 (coverage where the two buffers' ids differ)",
+       "ss-4-2", spec=(_B + "85-supersampling-shading-subsamples-and-coverage",)),
+    _c("supersampling/split-16-2", "ssGeometry 16 (the maximum), ssUV 2, 3x2 pixels", "ss-16-2",
+       spec=(_B + "85-supersampling-shading-subsamples-and-coverage", "RB-GB-003")),
+    # -- precision
+    _c("precision/all-float", "position, normal and tangent stored as FLOAT", "floor-float",
+       spec=(_B + "84-precision", "RB-GB-008")),
+    _c("precision/all-half", "position, normal and tangent stored as HALF (positions within RB-GB-009)",
+       "floor-half", spec=(_B + "84-precision", "RB-GB-009", _S + "15-numerical-guidance")),
+    # -- composite
+    _c("composite/room-direct", "analytic room, disc + window rect light, tile normal maps, direct mode, a look "
+       "overriding some fields of three surfaces",
+       "room", "room-changes", spec=(_S + "13-composite-modes", _B + "10-beauty-and-base-look",
+                                     _K + "5-effective-material", _K + "3-surface-entries")),
+    _c("composite/delta-identity", "delta with the base look itself: the image is the beauty, exactly", "room",
+       "room-identity", mode="delta", tolerance=TOL_EXACT, tolerance_reason="TOL_EXACT",
+       spec=(_S + "13-composite-modes", "RB-BTY-002")),
+    _c("composite/delta-look", "delta with a look changing materials, a map, UV scale and light multipliers",
+       "room", "room-changes", mode="delta", spec=(_S + "13-composite-modes", _K + "5-effective-material")),
+    _c("composite/delta-curved-split", "delta on the curved-wall room with ssGeometry 1, ssUV 2, a height map",
+       "room-curved-split", "room-curved", mode="delta",
+       spec=(_S + "13-composite-modes", _B + "85-supersampling-shading-subsamples-and-coverage", _S + "7-height-maps")),
+    # -- extremes
+    _c("extremes/grazing-view", "camera 0.02 above a 30-unit floor: n.wo down to ~1e-3, glossy reflection",
+       "grazing-view", spec=(_S + "15-numerical-guidance", _S + "11-monte-carlo-estimator", _BRDF), **_GRAZE),
+    _c("extremes/grazing-light", "a light strip 1e-3..7e-3 above the floor 2.5 units away: cos_i ~ 1e-3",
+       "grazing-light", spec=(_S + "15-numerical-guidance", _S + "11-monte-carlo-estimator"), **_GRAZE),
+    _c("extremes/light-touching-parallel", "a disc light 2e-4 (1e-4 of the scene size) above the floor, facing it",
+       "touching-parallel", spec=(_S + "15-numerical-guidance",), **_NEAR),
+    _c("extremes/light-touching-edge", "a tilted rect light whose lower edge is 2e-4 above the floor",
+       "touching-edge", spec=(_S + "15-numerical-guidance",), **_NEAR),
+    _c("extremes/sample-at-point", "a light sample exactly at a stored subsample position (dist = 0 is skipped)",
+       "sample-at-point", spec=(_S + "11-monte-carlo-estimator", _S + "15-numerical-guidance")),
+    _c("extremes/tiny-light", "radius 1e-5 disc, normalize=true (the point-light limit)", "tiny-light",
+       spec=(_S + "9-light-geometry-and-radiance", _B + "63-emission-area-and-radiance")),
+    _c("extremes/huge-light", "radius 1e4 disc 50 units above the floor (256 samples)", "huge-light",
+       spec=(_S + "9-light-geometry-and-radiance", _S + "11-monte-carlo-estimator")),
+    _c("extremes/shininess-0", "shininess 0 (constant D = 1/pi) on both halves", "floor-two-materials", "shininess-0",
+       spec=(_BRDF, _S + "15-numerical-guidance")),
+    _c("extremes/shininess-1e5", "shininess 1e5, one light sample exactly in a subsample's mirror direction "
+       "(the lobe's peak, D = 1.6e4)", "mirror-lobe", "shininess-1e5",
+       spec=(_BRDF, _S + "15-numerical-guidance"), tolerance=TOL_SHARP_LOBE, tolerance_reason="TOL_SHARP_LOBE"),
+    _c("extremes/r0-0-and-1", "R0 0 on one surface, R0 1 on the other (reflectivity 1)", "floor-two-materials",
+       "r0-0-1", spec=(_BRDF,)),
+    _c("extremes/reflectivity-0-and-1", "reflectivity 0 (pure Lambert) and 1 (pure dielectric)",
+       "floor-two-materials", "reflectivity-0-1", spec=(_BRDF,)),
+    _c("extremes/bad-texels", "float EXR map with zero-length, NaN, Inf, inward and long texels", "wall",
+       "bad-texels", spec=(_S + "6-normal-maps", _S + "8-perturbed-normal", _S + "15-numerical-guidance")),
+    _c("extremes/lights-behind", "lights under the floor, emitting away, and below the horizon of a 45° normal map: "
+       "only the front light counts", "behind",
+       spec=(_S + "11-monte-carlo-estimator", _B + "63-emission-area-and-radiance", _S + "14-differences-from-the-seed-thesis")),
+    _c("extremes/tangent-near-normal", "|N.T| = 0.9985 (validator limit 0.999), half tangents, 8-bit normal map",
+       "tangent-near-normal", spec=(_S + "3-tangent-frame", "RB-GB-007")),
+    _c("extremes/far-from-origin", "the precision/all-half scene moved 1e4 units from the origin, positions in half: "
+       "works because positions are camera-relative", "far-from-origin",
+       spec=(_B + "82-geometryexr", _B + "84-precision", _S + "15-numerical-guidance", "RB-GB-009")),
+    _c("extremes/one-pixel", "a 1x1 image with ss 2 and one padded page", "one-pixel",
+       spec=(_B + "85-supersampling-shading-subsamples-and-coverage", "RB-CAM-003")),
+    _c("extremes/one-sample", "a light with 1 sample", "one-sample", spec=(_S + "11-monte-carlo-estimator", "RB-SMP-001")),
+    _c("extremes/samples-4096", "a light with 4096 samples (128 visibility words)", "samples-4096",
+       spec=(_B + "65-sample--bit", "RB-VIS-004", _S + "11-monte-carlo-estimator")),
+    # -- negative
+    _neg("negative/look-not-json", "the look file is not valid JSON", "floor-disc", ("RB-LOOK-001",),
+         look="neg-not-json"),
+    _neg("negative/look-unknown-member", "a surface entry with the typo 'shinyness'", "floor-disc", ("RB-LOOK-001",),
+         look="neg-unknown-member"),
+    _neg("negative/look-nan-number", "shininess written as the non-JSON literal NaN (RFC 8259 has no NaN)",
+         "floor-disc", ("RB-LOOK-001",), look="neg-nan-number", spec=(_K + "1-encoding",)),
+    _neg("negative/look-unknown-surface", "the look names a surface the bundle does not declare", "floor-disc",
+         ("RB-LOOK-002",), look="neg-unknown-surface"),
+    _neg("negative/look-missing-map", "the look binds a normal map file that does not exist", "floor-disc",
+         ("RB-LOOK-003",), look="neg-missing-map"),
+    _neg("negative/look-corrupt-map", "the look binds a PNG whose data is garbage", "floor-disc", ("RB-LOOK-003",),
+         look="neg-corrupt-map"),
+    _neg("negative/look-both-maps", "the effective material binds a normal map (look) and a height map (default)",
+         "wall-height8", ("RB-LOOK-004",), look="neg-both-maps"),
+    _neg("negative/delta-without-beauty", "delta mode on a bundle without composite:delta", "floor-disc",
+         ("RB-BTY-002",), mode="delta", spec=(_S + "13-composite-modes",)),
+    _neg("negative/version-too-new", "specVersion 2.0.0", "neg-version-too-new", ("RB-VER-002",),
+         spec=("README.md#3-versioning",)),
+    _neg("negative/unknown-feature", "features lists 'light:sphere'", "neg-unknown-feature", ("RB-FEA-001",),
+         spec=(_B + "11-features", "README.md#3-versioning")),
+    _neg("negative/undeclared-feature", "a RectLight without 'light:rect' in features", "neg-undeclared-feature",
+         ("RB-FEA-003",), spec=(_B + "11-features",)),
+    _neg("negative/page-past-pool", "a mixed page pointing past the end of its light's pool", "neg-page-past-pool",
+         ("RB-VIS-003",)),
+    _neg("negative/nan-position", "a NaN in P.X of a covered subsample", "neg-nan-position", ("RB-GB-004",)),
+    _neg("negative/normals-not-unit", "stored normals of length 1.5", "neg-normals-not-unit", ("RB-GB-005",)),
+    _neg("negative/no-camera", "the manifest has no /Bundle/Camera", "neg-no-camera", ("RB-CAM-001",)),
+    _neg("negative/truncated-geometry", "gbuffer/geometry.exr cut in half", "neg-truncated-geometry", ("RB-PKG-005",)),
+    _neg("negative/missing-default-map", "a surface's default normal map file is missing", "neg-missing-default-map",
+         ("RB-PKG-002", "RB-LOOK-003")),
+    _neg("negative/base-look-escapes", "delta mode; the base look's map path '../outside.png' leaves the bundle",
+         "neg-base-look-escapes", ("RB-PKG-003",), mode="delta", spec=(_B + "3-asset-paths", _K + "6-paths")),
+]
+
+
+def write_look(path: Path, look: dict | str | Callable[[], dict]) -> None:
+    """Write a look document (a dict as JSON, a str verbatim)."""
+    doc = look() if callable(look) else look
+    path.write_text(doc if isinstance(doc, str) else json.dumps(doc, indent=1, sort_keys=True) + "\n")
+
+
+def copy_tree(src: Path, dst: Path) -> None:
+    if dst.exists():
+        shutil.rmtree(dst)
+    shutil.copytree(src, dst)

@@ -1,0 +1,665 @@
+"""The conformance oracle: the image spec/shading.md defines, evaluated literally in float64.
+
+Written from the specification text alone (no renderer is called or copied). It is deliberately
+slow and obvious: one shading subsample at a time (§2), one light at a time, the samples of that
+light as a small float64 vector. Section numbers (§n) refer to spec/shading.md.
+
+The bundle I/O layer (``relight.open_bundle``, ``relight.look``, image decoding of map files) only
+supplies the stored numbers; every step of the shading math is here.
+
+``dtype=np.float32`` evaluates the same equations the way the specification allows a float32
+runtime to: inputs widened to float32, light sample positions computed in float64 and only then
+rounded (§15.1), float32 arithmetic and sequential float32 accumulation (§15.8). The suite builder
+uses it to *measure* how far float32 arithmetic alone moves each expected image; that measurement
+backs each case's tolerance. The reference images themselves are always float64.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+import OpenImageIO as oiio
+
+from relight.errors import Location, RelightError
+from relight.exrio import ExrFormatError, parse_header, read_channels
+from relight.look import check_look
+from relight.manifest import asset_path_problem
+from relight.maps import MapError
+from relight.model import PAGE_LIT, PAGE_MIXED, PAGE_OCCLUDED, Light, LightVisibility, Manifest
+from relight.reader import Bundle
+
+__all__ = [
+    "Inputs",
+    "LightSetup",
+    "ShadingMaterial",
+    "DIST_GUARD_REL",
+    "load_inputs",
+    "light_setup",
+    "MapBinding",
+    "SurfaceEntry",
+    "EffectiveLook",
+    "read_look",
+    "resolve_look_doc",
+    "load_look_file",
+    "effective_materials",
+    "map_texels",
+    "read_png",
+    "decode_normal_codes",
+    "normalize_texels",
+    "height_texel_normals",
+    "uv_transform",
+    "tex_bilinear",
+    "tangent_frame",
+    "perturbed_normal",
+    "F_schlick",
+    "D_blinn_phong",
+    "fspec_cos_i",
+    "f_cos_i",
+    "emitter_cosine",
+    "visibility_bits",
+    "light_contribution",
+    "shade_subsample",
+    "direct_image",
+    "render",
+    "base_look",
+]
+
+#: §11 / §15.3: a sample closer than this fraction of max(|x|, |y|) to the shading point, or at
+#: distance 0, contributes nothing (the integrand's direction is numerically meaningless there).
+DIST_GUARD_REL = 1e-12
+_FLAT = (0.0, 0.0, 1.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# Inputs (§2): the stored numbers, widened
+
+
+@dataclass
+class Inputs:
+    """Everything per-subsample the shading reads, widened to ``dtype``.
+
+    P, N, T: [H*sg, W*sg, 3]; gid: uint32 [H*sg, W*sg]; uv: [H*su, W*su, 2]; uid: uint32
+    [H*su, W*su]; vis: one LightVisibility per light index; beauty: [H, W, 3] or None;
+    c: float64 [3] camera world position (kept float64: only light positions use it, §15.1)."""
+
+    manifest: Manifest
+    P: np.ndarray
+    N: np.ndarray
+    T: np.ndarray
+    gid: np.ndarray
+    uv: np.ndarray
+    uid: np.ndarray
+    vis: list[LightVisibility]
+    beauty: np.ndarray | None
+    c: np.ndarray
+    dtype: type
+
+
+def load_inputs(bundle: Bundle, dtype: type = np.float64) -> Inputs:
+    """Read G-buffers, visibility and beauty of an opened bundle (the reader widens half to float32,
+    which is exact; we widen again to ``dtype``)."""
+    m = bundle.manifest
+    g = bundle.geometry()
+    u = bundle.uv()
+    beauty = bundle.beauty()
+    return Inputs(
+        manifest=m,
+        P=g.P.astype(dtype), N=g.N.astype(dtype), T=g.T.astype(dtype), gid=g.surface_id,
+        uv=u.uv.astype(dtype), uid=u.surface_id,
+        vis=[bundle.visibility(l.index) for l in sorted(m.lights, key=lambda l: l.index)],
+        beauty=None if beauty is None else beauty.astype(dtype),
+        c=np.asarray(m.camera.position, dtype=np.float64),
+        dtype=dtype,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Lights (§9)
+
+
+@dataclass
+class LightSetup:
+    """One light as the estimator uses it: area A_l, emitting direction n_l [3], camera-relative
+    sample positions y [N_l, 3], radiance L_e [3] (Look multipliers applied) and N_l."""
+
+    name: str
+    index: int
+    area: float
+    n_l: np.ndarray
+    y: np.ndarray
+    L_e: np.ndarray
+    num_samples: int
+
+
+def light_setup(light: Light, color_multiplier: tuple[float, float, float], intensity_multiplier: float,
+                c: np.ndarray, dtype: type = np.float64) -> LightSetup:
+    """§9: A_l, n_l, y_{l,k} = M (a_k, b_k, 0, 1)^T - c in float64 (then rounded to ``dtype``), L_e."""
+    M = np.asarray(light.transform, dtype=np.float64)
+    M3 = M[:3, :3]
+    s_l = float(np.cbrt(np.linalg.det(M3)))
+    if light.shape == "disk":
+        area = math.pi * (light.radius * s_l) ** 2
+    else:
+        area = (light.width * s_l) * (light.height * s_l)
+    e = M3 @ np.array([0.0, 0.0, -1.0])
+    n_l = e / np.linalg.norm(e)
+    ab = np.asarray(light.samples, dtype=np.float64)
+    local = np.concatenate([ab, np.zeros((len(ab), 1)), np.ones((len(ab), 1))], axis=1)
+    y = (local @ M.T)[:, :3] - c
+    L_e = np.asarray(light.color, dtype=np.float64) * light.intensity * 2.0 ** light.exposure
+    if light.normalize:
+        L_e = L_e / area
+    L_e = L_e * np.asarray(color_multiplier, dtype=np.float64) * float(intensity_multiplier)
+    return LightSetup(light.name, light.index, float(np.asarray(area, dtype)), n_l.astype(dtype), y.astype(dtype),
+                      L_e.astype(dtype), len(ab))
+
+
+# ----------------------------------------------------------------------------------------------
+# Maps (§5-§7)
+
+
+def decode_normal_codes(codes: np.ndarray) -> np.ndarray:
+    """§6, PNG texel codes uint8/uint16 [..., 3] -> float64 [..., 3], before normalisation:
+    clamp((c - 128)/127) for 8 bit, clamp((c - 32768)/32767) for 16 bit, so the flat code is exact."""
+    c = codes.astype(np.float64)
+    if codes.dtype == np.uint8:
+        return np.clip((c - 128.0) / 127.0, -1.0, 1.0)
+    if codes.dtype == np.uint16:
+        return np.clip((c - 32768.0) / 32767.0, -1.0, 1.0)
+    raise MapError(f"normal map codes must be 8- or 16-bit, got {codes.dtype}")
+
+
+def normalize_texels(v: np.ndarray) -> np.ndarray:
+    """§6: t = normalize(t); a texel of zero length or with a non-finite component becomes (0, 0, 1)."""
+    v = np.asarray(v, dtype=np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):
+        finite = np.isfinite(v).all(axis=-1)
+        length = np.sqrt((np.where(finite[..., None], v, 0.0) ** 2).sum(axis=-1))
+        good = finite & (length > 0.0)
+        return np.where(good[..., None], v / np.where(good, length, 1.0)[..., None], np.array(_FLAT))
+
+
+def height_texel_normals(Z: np.ndarray, k: float) -> np.ndarray:
+    """§7: per-texel normals of a height field Z [Ht, Wt] (row 0 = top) by central differences with
+    wrap: dZ/dx = (Z(i+1, j) - Z(i-1, j))/2, dZ/dy = (Z(i, j-1) - Z(i, j+1))/2,
+    t = normalize(-k dZ/dx, -k dZ/dy, 1)."""
+    Z = np.asarray(Z, dtype=np.float64)
+    Ht, Wt = Z.shape
+    out = np.empty((Ht, Wt, 3))
+    for j in range(Ht):
+        for i in range(Wt):
+            dzdx = (Z[j, (i + 1) % Wt] - Z[j, (i - 1) % Wt]) / 2.0
+            dzdy = (Z[(j - 1) % Ht, i] - Z[(j + 1) % Ht, i]) / 2.0
+            out[j, i] = (-k * dzdx, -k * dzdy, 1.0)
+    return normalize_texels(out)
+
+
+def _exr_map_channels(data: bytes, name: str) -> dict[str, np.ndarray]:
+    try:
+        hdr = parse_header(data)
+        ch = read_channels(data, hdr)
+    except ExrFormatError as e:
+        raise MapError(f"{name}: {e}") from e
+    for c, t in hdr.channels.items():
+        if t not in ("half", "float"):
+            raise MapError(f"{name}: channel {c!r} is {t}; map channels must be HALF or FLOAT")
+    return {c: a.astype(np.float64) for c, a in ch.items()}
+
+
+def read_png(data: bytes, name: str) -> np.ndarray:
+    """PNG bytes -> its stored codes, uint8 or uint16 [H, W, C]. Color is returned as stored: PNG
+    alpha is unassociated and §6 ignores it, so it must not be multiplied into the color (which
+    OpenImageIO does by default)."""
+    fd, path = tempfile.mkstemp(suffix=".png")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        config = oiio.ImageSpec()
+        config.attribute("oiio:UnassociatedAlpha", 1)
+        inp = oiio.ImageInput.open(path, config)
+        if inp is None:
+            raise MapError(f"{name}: cannot decode: {oiio.geterror() or 'unknown error'}")
+        try:
+            spec = inp.spec()
+            if spec.format.basetype not in (oiio.UINT8, oiio.UINT16):
+                raise MapError(f"{name}: PNG pixels must be 8 or 16 bit, got {spec.format}")
+            px = inp.read_image(0, 0, 0, spec.nchannels, spec.format.basetype)
+        finally:
+            inp.close()
+    finally:
+        os.unlink(path)
+    if px is None or not hasattr(px, "shape"):
+        raise MapError(f"{name}: cannot decode pixels: {oiio.geterror() or 'unknown error'}")
+    px = np.asarray(px)
+    return px[..., None] if px.ndim == 2 else px
+
+
+def map_texels(data: bytes, name: str, kind: str, height_scale: float = 1.0) -> np.ndarray:
+    """The per-texel unit vectors t_ij [Ht, Wt, 3] (float64) of a normal map (§6) or height map
+    (§7) file. ``kind`` is 'normal' or 'height'. Raises MapError for files that do not decode."""
+    ext = os.path.splitext(name)[1].lower()
+    if ext == ".exr":
+        ch = _exr_map_channels(data, name)
+        if kind == "normal":
+            names = next((n for n in (("R", "G", "B"), ("X", "Y", "Z")) if all(c in ch for c in n)), None)
+            if names is None:
+                raise MapError(f"{name}: a normal map EXR needs channels R G B or X Y Z, has {sorted(ch)}")
+            return normalize_texels(np.stack([ch[c] for c in names], axis=-1))
+        pick = "Y" if "Y" in ch else "R" if "R" in ch else (next(iter(ch)) if len(ch) == 1 else None)
+        if pick is None:
+            raise MapError(f"{name}: a height map EXR needs channel Y, R or a single channel, has {sorted(ch)}")
+        return height_texel_normals(ch[pick], height_scale)
+    if ext != ".png":
+        raise MapError(f"{name}: unsupported map type {ext!r}; use PNG (8/16-bit) or EXR")
+    px = read_png(data, name)
+    if kind == "normal":
+        if px.shape[2] < 3:
+            raise MapError(f"{name}: a normal map PNG needs RGB or RGBA, has {px.shape[2]} channel(s)")
+        return normalize_texels(decode_normal_codes(px[..., :3]))
+    Z = px[..., 0].astype(np.float64) / (255.0 if px.dtype == np.uint8 else 65535.0)
+    return height_texel_normals(Z, height_scale)
+
+
+def uv_transform(u: np.ndarray, scale: np.ndarray, theta: float, offset: np.ndarray) -> np.ndarray:
+    """§4: u' = R(theta) (a ⊙ u) + o."""
+    su = scale * u
+    cs, sn = np.cos(theta), np.sin(theta)
+    return np.array([cs * su[0] - sn * su[1], sn * su[0] + cs * su[1]], dtype=u.dtype) + offset
+
+
+def tex_bilinear(t: np.ndarray, u_prime: np.ndarray) -> np.ndarray:
+    """§5: bilinear filtering between texel centres with repeat wrap of texels t [Ht, Wt, 3] at
+    u' = (u', v'); (alpha, beta) = (u' W_t, (1 - v') H_t), row 0 = top."""
+    Ht, Wt = t.shape[:2]
+    alpha = u_prime[0] * Wt
+    beta = (1 - u_prime[1]) * Ht
+    xi = alpha - 0.5
+    eta = beta - 0.5
+    i0 = math.floor(xi)
+    j0 = math.floor(eta)
+    dx = xi - i0
+    dy = eta - j0
+
+    def texel(i: int, j: int) -> np.ndarray:
+        return t[j % Ht, i % Wt]
+
+    return ((1 - dx) * (1 - dy) * texel(i0, j0) + dx * (1 - dy) * texel(i0 + 1, j0)
+            + (1 - dx) * dy * texel(i0, j0 + 1) + dx * dy * texel(i0 + 1, j0 + 1))
+
+
+# ----------------------------------------------------------------------------------------------
+# Frame and perturbed normal (§3, §8)
+
+
+def _normalize(v: np.ndarray) -> np.ndarray:
+    return v / np.sqrt(np.dot(v, v))
+
+
+def tangent_frame(N: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """§3: N^ = N/|N|, T' = normalize(T - (N^.T) N^), B = N^ x T'."""
+    Nh = _normalize(N)
+    Tp = _normalize(T - np.dot(Nh, T) * Nh)
+    return Nh, Tp, np.cross(Nh, Tp)
+
+
+def perturbed_normal(Nh: np.ndarray, Tp: np.ndarray, B: np.ndarray, m: np.ndarray, theta: float) -> np.ndarray:
+    """§8: m -> unit (or (0,0,1)), rotate its xy by -theta, n = normalize(m'x T' + m'y B + m'z N^);
+    a zero-length or non-finite n falls back to N^ (§15.6)."""
+    length = np.sqrt(np.dot(m, m))
+    if not (np.isfinite(m).all() and np.isfinite(length)) or length == 0:
+        m = np.array(_FLAT, dtype=Nh.dtype)
+    else:
+        m = m / length
+    cs, sn = np.cos(theta), np.sin(theta)
+    mx = m[0] * cs + m[1] * sn
+    my = -m[0] * sn + m[1] * cs
+    v = mx * Tp + my * B + m[2] * Nh
+    lv = np.sqrt(np.dot(v, v))
+    if not np.isfinite(lv) or lv == 0:
+        return Nh
+    return v / lv
+
+
+# ----------------------------------------------------------------------------------------------
+# BRDF (§10) and the stable f cos_i (§11, §15.4-5)
+
+
+def F_schlick(R0: float, h_dot_wi: np.ndarray) -> np.ndarray:
+    """F = R0 + (1 - R0)(1 - max(0, h.wi))^5."""
+    return R0 + (1 - R0) * (1 - np.maximum(0, h_dot_wi)) ** 5
+
+
+def D_blinn_phong(s: float, n_dot_h: np.ndarray) -> np.ndarray:
+    """D = (s + 2)/(2 pi) max(0, n.h)^s, the power as exp(s log(n.h)) for n.h > 0 and 0 otherwise
+    (§15.5: no NaN from negative bases, no 0^0, graceful underflow for huge s)."""
+    pos = n_dot_h > 0
+    power = np.where(pos, np.exp(s * np.log(np.where(pos, n_dot_h, 1))), 0)
+    return (s + 2) / (2 * math.pi) * power
+
+
+def fspec_cos_i(F: np.ndarray, D: np.ndarray, n_dot_h: np.ndarray, n_dot_wo: float, n_dot_wi: np.ndarray,
+                wo_dot_h: np.ndarray) -> np.ndarray:
+    """§11 stable form of f_spec cos_i = F D G / (4 n.wo): F D min(1/(4 n.wo), n.h/(2 wo.h),
+    (n.h)(n.wi)/(2 (wo.h)(n.wo))) for n.wo > 0, else 0. Never divides by n.wi."""
+    if not n_dot_wo > 0:
+        return np.zeros_like(F)
+    g = np.minimum(np.minimum(1 / (4 * n_dot_wo), n_dot_h / (2 * wo_dot_h)),
+                   n_dot_h * n_dot_wi / (2 * wo_dot_h * n_dot_wo))
+    return F * D * g
+
+
+@dataclass
+class ShadingMaterial:
+    """An effective material (look.md §5) in the working dtype: rho [3], r, R0, s; texels
+    [Ht, Wt, 3] (unit t_ij) or None; UV transform scale [2], theta (radians), offset [2]."""
+
+    rho: np.ndarray
+    r: float
+    R0: float
+    s: float
+    texels: np.ndarray | None
+    uv_scale: np.ndarray
+    theta: float
+    uv_offset: np.ndarray
+
+
+def f_cos_i(mat: ShadingMaterial, n: np.ndarray, wo: np.ndarray, wi: np.ndarray, cos_i: np.ndarray) -> np.ndarray:
+    """f cos_i [K, 3] for contributing samples (§11): r (f_spec cos_i + (1 - F) rho/pi cos_i)
+    + (1 - r) rho/pi cos_i. The half vector is formed only here, after the §11 conditions hold."""
+    hv = wi + wo
+    h = hv / np.sqrt((hv * hv).sum(axis=-1))[:, None]
+    n_dot_h = h @ n
+    h_dot_wi = (h * wi).sum(axis=-1)
+    wo_dot_h = h @ wo
+    n_dot_wo = np.dot(n, wo)
+    F = F_schlick(mat.R0, h_dot_wi)
+    D = D_blinn_phong(mat.s, n_dot_h)
+    spec = fspec_cos_i(F, D, n_dot_h, n_dot_wo, cos_i, wo_dot_h)
+    diffuse = (mat.rho / math.pi)[None, :] * cos_i[:, None]
+    return mat.r * (spec[:, None] + (1 - F)[:, None] * diffuse) + (1 - mat.r) * diffuse
+
+
+def emitter_cosine(cos_l: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(emits, factor): a one-sided light (bundle.md §6.3) contributes only where cos_l > 0, with
+    factor cos_l."""
+    return cos_l > 0, cos_l
+
+
+# ----------------------------------------------------------------------------------------------
+# Visibility (bundle.md §9) and the estimator (§11)
+
+
+def visibility_bits(vis: LightVisibility, num_samples: int, page_size: int, gx: int, gy: int) -> np.ndarray | None:
+    """V_{l,k} for geometry subsample (gx, gy): None for an occluded page (class 0, the light is
+    skipped), all True for a lit page, else bit k%32 of word k//32 of the pool entry."""
+    px, py = gx // page_size, gy // page_size
+    cls = int(vis.page_class[py, px])
+    if cls == PAGE_OCCLUDED:
+        return None
+    if cls == PAGE_LIT:
+        return np.ones(num_samples, dtype=bool)
+    if cls != PAGE_MIXED:
+        raise ValueError(f"page ({px}, {py}) has class {cls}")
+    q = int(vis.page_index[py, px])
+    words = vis.pool[q, gy - py * page_size, gx - px * page_size]
+    k = np.arange(num_samples)
+    return ((words[k // 32] >> (k % 32).astype(np.uint32)) & 1).astype(bool)
+
+
+def _sum(a: np.ndarray, axis: int = 0) -> np.ndarray:
+    """float64: numpy's sum. float32: a plain sequential float32 loop (§15.8 leaves the order open;
+    a sequential sum is the least accurate common choice, so the tolerance measurement is not
+    flattered by pairwise summation)."""
+    if a.dtype == np.float64:
+        return a.sum(axis=axis)
+    if a.shape[axis] == 0:
+        return np.zeros(a.shape[:axis] + a.shape[axis + 1:], a.dtype)
+    return np.cumsum(a, axis=axis, dtype=a.dtype).take(-1, axis=axis)
+
+
+def light_contribution(x: np.ndarray, n: np.ndarray, Nh: np.ndarray, wo: np.ndarray, mat: ShadingMaterial,
+                       light: LightSetup, V: np.ndarray) -> np.ndarray:
+    """(A_l / N_l) sum_k chi_k f L_e cos_i cos_l / dist^2 for one light at one shading point [3]."""
+    d = light.y - x
+    dist = np.sqrt((d * d).sum(axis=-1))
+    reach = np.maximum(np.sqrt(np.dot(x, x)), np.sqrt((light.y * light.y).sum(axis=-1)))
+    guard = (dist > 0) & (dist >= DIST_GUARD_REL * reach)
+    wi = d / np.where(guard, dist, 1)[:, None]
+    cos_i = wi @ n
+    cos_N = wi @ Nh
+    emits, cos_l = emitter_cosine(-(wi @ light.n_l))
+    chi = V & guard & (cos_N > 0) & emits & (cos_i > 0)
+    if not chi.any():
+        return np.zeros(3, dtype=x.dtype)
+    fc = f_cos_i(mat, n, wo, wi[chi], cos_i[chi])
+    terms = fc * (cos_l[chi] / (dist[chi] * dist[chi]))[:, None]
+    return (light.area / light.num_samples) * light.L_e * _sum(terms, axis=0)
+
+
+def shade_subsample(x: np.ndarray, N: np.ndarray, T: np.ndarray, uv: np.ndarray, mat: ShadingMaterial,
+                    lights: list[tuple[LightSetup, np.ndarray | None]]) -> np.ndarray:
+    """L_o [3] of one covered shading subsample; ``lights`` pairs each light with its bits V (None:
+    occluded page, the light is skipped, §15.7)."""
+    Nh, Tp, B = tangent_frame(N, T)
+    n = Nh
+    if mat.texels is not None:
+        m = tex_bilinear(mat.texels, uv_transform(uv, mat.uv_scale, mat.theta, mat.uv_offset))
+        n = perturbed_normal(Nh, Tp, B, m, mat.theta)
+    wo = _normalize(-x)
+    per_light = [light_contribution(x, n, Nh, wo, mat, L, V) for L, V in lights if V is not None]
+    if not per_light:
+        return np.zeros(3, dtype=x.dtype)
+    return _sum(np.stack(per_light), axis=0)
+
+
+# ----------------------------------------------------------------------------------------------
+# Looks (look.md §5-§6): the effective material of each surface, merged member by member
+
+
+@dataclass
+class MapBinding:
+    """A map path and where it lives: ``in_bundle`` paths are bundle-root-relative (default
+    bindings and the base look), others are file-system paths (a look file's own maps)."""
+
+    path: str
+    in_bundle: bool
+
+
+@dataclass
+class SurfaceEntry:
+    base_color: tuple[float, float, float]
+    reflectivity: float
+    r0: float
+    shininess: float
+    normal_map: MapBinding | None
+    height_map: MapBinding | None
+    height_scale: float
+    uv_scale: tuple[float, float] = (1.0, 1.0)
+    uv_rotation_deg: float = 0.0
+    uv_offset: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass
+class EffectiveLook:
+    """surface name -> SurfaceEntry; light name -> (colorMultiplier, intensityMultiplier)."""
+
+    surfaces: dict[str, SurfaceEntry] = field(default_factory=dict)
+    lights: dict[str, tuple[tuple[float, float, float], float]] = field(default_factory=dict)
+
+
+def _no_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a JSON number (RFC 8259 has no NaN or Infinity)")
+
+
+def read_look(path: str) -> dict:
+    """Parse a look file as RFC 8259 JSON (no NaN/Infinity literals); RB-LOOK-001 otherwise."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.loads(f.read(), parse_constant=_no_constant)
+    except FileNotFoundError:
+        raise RelightError("RB-LOOK-001", Location(file=path), pointer="/", detail="file not found") from None
+    except (ValueError, UnicodeDecodeError) as e:
+        raise RelightError("RB-LOOK-001", Location(file=path), pointer="/", detail=f"not JSON: {e}") from None
+
+
+def resolve_look_doc(doc: object, man: Manifest, base_dir: str | None, where: str) -> EffectiveLook:
+    """look.md §5: each member present in a surface entry replaces the default; normalMap and
+    heightMap merge independently (null removes a binding); uvTransform replaces the identity as a
+    whole. ``base_dir`` is the look file's folder, or None for the base look (bundle-root-relative
+    paths that must stay inside the bundle, RB-PKG-003)."""
+    found = check_look(doc, man, where)
+    if found:
+        raise RelightError.from_finding(found[0])
+    assert isinstance(doc, dict)  # check_look reports a non-object document
+    out = EffectiveLook()
+    entries = doc.get("surfaces") or {}
+    for s in man.surfaces:
+        d = entries.get(s.name, {})
+        m = s.material
+        bind = {"normalMap": MapBinding(s.normal_map, True) if s.normal_map else None,
+                "heightMap": MapBinding(s.height_map, True) if s.height_map else None}
+        for key in ("normalMap", "heightMap"):
+            if key not in d:
+                continue
+            p = d[key]
+            if p is None:
+                bind[key] = None
+            elif base_dir is None:
+                if asset_path_problem(p):
+                    raise RelightError("RB-PKG-003", Location(file=where, pointer=f"/surfaces/{s.name}/{key}"), path=p)
+                bind[key] = MapBinding(p, True)
+            else:
+                bind[key] = MapBinding(os.path.join(base_dir, p), False)
+        if bind["normalMap"] and bind["heightMap"]:
+            raise RelightError("RB-LOOK-004", Location(file=where, pointer=f"/surfaces/{s.name}"), name=s.name)
+        uvt = d.get("uvTransform") or {}
+        out.surfaces[s.name] = SurfaceEntry(
+            base_color=tuple(float(v) for v in d.get("baseColor", m.base_color)),
+            reflectivity=float(d.get("reflectivity", m.reflectivity)),
+            r0=float(d.get("r0", m.r0)),
+            shininess=float(d.get("shininess", m.shininess)),
+            normal_map=bind["normalMap"], height_map=bind["heightMap"],
+            height_scale=float(d.get("heightScale", s.height_scale)),
+            uv_scale=tuple(float(v) for v in uvt.get("scale", (1.0, 1.0))),
+            uv_rotation_deg=float(uvt.get("rotationDeg", 0.0)),
+            uv_offset=tuple(float(v) for v in uvt.get("offset", (0.0, 0.0))),
+        )
+    lights = doc.get("lights") or {}
+    for l in man.lights:
+        d = lights.get(l.name, {})
+        out.lights[l.name] = (tuple(float(v) for v in d.get("colorMultiplier", (1.0, 1.0, 1.0))),
+                              float(d.get("intensityMultiplier", 1.0)))
+    return out
+
+
+def load_look_file(path: str, man: Manifest) -> EffectiveLook:
+    """Read and resolve a look file (map paths relative to its folder, look.md §6)."""
+    return resolve_look_doc(read_look(path), man, os.path.dirname(os.path.abspath(path)), path)
+
+
+# ----------------------------------------------------------------------------------------------
+# Materials under a look, the image (§12) and the composite modes (§13)
+
+
+def _map_bytes(bundle: Bundle, b: MapBinding) -> bytes:
+    try:
+        if b.in_bundle:
+            return bundle.read_file(b.path)
+        with open(b.path, "rb") as f:
+            return f.read()
+    except OSError as e:
+        raise RelightError("RB-LOOK-003", Location(file=b.path), path=b.path, detail=f"cannot read: {e}") from e
+
+
+def effective_materials(bundle: Bundle, look: EffectiveLook, dtype: type = np.float64) -> dict[int, ShadingMaterial]:
+    """surface id -> the effective material of that surface under ``look``, its map decoded to
+    texel normals. Raises RelightError RB-LOOK-003 for a map that is missing or does not decode."""
+    out: dict[int, ShadingMaterial] = {}
+    for s in bundle.manifest.surfaces:
+        e = look.surfaces[s.name]
+        texels = None
+        for binding, kind in ((e.normal_map, "normal"), (e.height_map, "height")):
+            if binding is not None:
+                data = _map_bytes(bundle, binding)
+                try:
+                    texels = map_texels(data, binding.path, kind, e.height_scale)
+                except MapError as err:
+                    raise RelightError("RB-LOOK-003", Location(file=binding.path), path=binding.path,
+                                       detail=str(err)) from err
+        scalar = np.float32 if dtype == np.float32 else float  # the scalars a runtime of that precision holds
+        out[s.surface_id] = ShadingMaterial(
+            rho=np.asarray(e.base_color, dtype=dtype), r=scalar(e.reflectivity), R0=scalar(e.r0),
+            s=scalar(e.shininess), texels=None if texels is None else texels.astype(dtype),
+            uv_scale=np.asarray(e.uv_scale, dtype=dtype), theta=scalar(e.uv_rotation_deg * math.pi / 180.0),
+            uv_offset=np.asarray(e.uv_offset, dtype=dtype),
+        )
+    return out
+
+
+def direct_image(inp: Inputs, materials: dict[int, ShadingMaterial], lights: list[LightSetup]) -> np.ndarray:
+    """§12: D(p) = mean of L_o over the S x S shading subsamples of each pixel; [H, W, 3]."""
+    m = inp.manifest
+    W, H = m.resolution
+    sg, su = m.ss_geometry, m.ss_uv
+    S = max(sg, su)
+    P = m.page_size
+    dt = inp.dtype
+    image = np.zeros((H, W, 3), dtype=dt)
+    for py in range(H):
+        for px in range(W):
+            sub = []
+            for b in range(S):
+                for a in range(S):
+                    i, j = px * S + a, py * S + b
+                    gx, gy = i * sg // S, j * sg // S
+                    ux, uy = i * su // S, j * su // S
+                    sid = int(inp.gid[gy, gx])
+                    if sid == 0 or sid != int(inp.uid[uy, ux]):
+                        sub.append(np.zeros(3, dtype=dt))  # uncovered: L_o = 0 (bundle.md §8.5)
+                        continue
+                    pairs = [(L, visibility_bits(inp.vis[L.index], L.num_samples, P, gx, gy)) for L in lights]
+                    sub.append(shade_subsample(inp.P[gy, gx], inp.N[gy, gx], inp.T[gy, gx], inp.uv[uy, ux],
+                                               materials[sid], pairs))
+            image[py, px] = _sum(np.stack(sub), axis=0) / dt(S * S)
+    return image
+
+
+def base_look(bundle: Bundle) -> EffectiveLook:
+    """The bundle's embedded base look, resolved (its map paths are bundle-root-relative)."""
+    if bundle.base_look is None:
+        raise ValueError(f"{bundle.path}: the bundle has no base look; delta mode needs composite:delta "
+                         "(a beauty image and a base look)")
+    return resolve_look_doc(bundle.base_look, bundle.manifest, None, "bundle.usda#baseLook")
+
+
+def _lights_under(inp: Inputs, look: EffectiveLook) -> list[LightSetup]:
+    out = []
+    for l in sorted(inp.manifest.lights, key=lambda l: l.index):
+        cm, im = look.lights[l.name]
+        out.append(light_setup(l, cm, im, inp.c, inp.dtype))
+    return out
+
+
+def render(bundle: Bundle, look: EffectiveLook, mode: str, dtype: type = np.float64,
+           inputs: Inputs | None = None) -> np.ndarray:
+    """The image I [H, W, 3] (``dtype``) of ``bundle`` under ``look`` in composite ``mode``
+    ('direct' or 'delta', §13). Delta: beauty + (D(look) - D(base look)), bracket first."""
+    if mode not in ("direct", "delta"):
+        raise ValueError(f"mode must be 'direct' or 'delta', got {mode!r}")
+    if mode == "delta" and "composite:delta" not in bundle.manifest.features:
+        raise ValueError(f"{bundle.path}: delta mode needs a bundle declaring composite:delta "
+                         f"(it declares {sorted(bundle.manifest.features)})")
+    inp = inputs if inputs is not None else load_inputs(bundle, dtype)
+    d_look = direct_image(inp, effective_materials(bundle, look, dtype), _lights_under(inp, look))
+    if mode == "direct":
+        return d_look
+    base = base_look(bundle)
+    if inp.beauty is None:
+        raise ValueError(f"{bundle.path}: delta mode needs a beauty image")
+    d_base = direct_image(inp, effective_materials(bundle, base, dtype), _lights_under(inp, base))
+    return inp.beauty + (d_look - d_base)

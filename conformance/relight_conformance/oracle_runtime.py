@@ -1,0 +1,93 @@
+"""The oracle as a runtime under the conformance protocol (conformance/README.md):
+
+    python -m relight_conformance.oracle_runtime BUNDLE --look LOOK.json --mode direct|delta -o OUT.exr
+
+It refuses every bundle the validator finds an error in (a reader MUST refuse an invalid bundle,
+spec/README.md §2.1), every invalid look, and delta mode on a bundle without composite:delta; it
+then renders with the float64 oracle and writes a FLOAT EXR (R, G, B) atomically, so a refusal or a
+failure never leaves an output file. It is slow (pure numpy, one subsample at a time) and meant for
+the conformance suite's tiny cases, not for production images.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+
+import numpy as np
+
+from relight import FEATURES, open_bundle, require_features, validate
+from relight.errors import RelightError
+from relight.imageio import write_exr_rgb
+from relight.reader import Bundle
+
+from . import oracle
+
+__all__ = ["main", "run", "check_bundle", "RUNTIME_NAME"]
+
+RUNTIME_NAME = "relight-conformance-oracle"
+_PROG = "python -m relight_conformance.oracle_runtime"
+
+
+def check_bundle(path: str) -> None:
+    """Refuse a bundle with any validator error (the first error is raised, all are named)."""
+    rep = validate(path)
+    if not rep.ok:
+        first = rep.errors[0]
+        more = "" if len(rep.errors) == 1 else f" (and {len(rep.errors) - 1} more error(s): " + \
+            ", ".join(sorted({f.code for f in rep.errors[1:]})) + ")"
+        err = RelightError.from_finding(first)
+        err.args = (str(first) + more,)
+        raise err
+
+
+def run(bundle_path: str, look_path: str, mode: str) -> np.ndarray:
+    """Check the inputs and render; returns float64 [H, W, 3]. Raises RelightError or ValueError
+    for input the runtime refuses."""
+    if mode not in ("direct", "delta"):
+        raise ValueError(f"--mode must be 'direct' or 'delta', got {mode!r}")
+    bundle: Bundle = open_bundle(bundle_path)
+    require_features(bundle.manifest, FEATURES, RUNTIME_NAME)
+    check_bundle(bundle_path)
+    look = oracle.load_look_file(look_path, bundle.manifest)
+    img = oracle.render(bundle, look, mode)
+    if not np.isfinite(img).all():
+        y, x = np.argwhere(~np.isfinite(img).all(axis=-1))[0]
+        raise RuntimeError(f"oracle produced a non-finite value at pixel ({x}, {y}); this is an oracle bug")
+    return img
+
+
+def write_atomic(path: str, img: np.ndarray) -> None:
+    """Write the EXR next to ``path`` under a temporary name, then rename it into place."""
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".oracle-", suffix=".exr", dir=folder)
+    os.close(fd)
+    try:
+        write_exr_rgb(tmp, img.astype(np.float32))
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog=_PROG, description="The float64 conformance oracle as a relight runtime.")
+    p.add_argument("bundle", help="bundle directory, bundle.usda or .usdz")
+    p.add_argument("--look", required=True, help="look JSON file")
+    p.add_argument("--mode", required=True, choices=("direct", "delta"), help="composite mode (shading.md §13)")
+    p.add_argument("-o", "--output", required=True, help="output EXR (R, G, B FLOAT)")
+    a = p.parse_args(argv)
+    try:
+        img = run(a.bundle, a.look, a.mode)
+        write_atomic(a.output, img)
+    except (RelightError, ValueError, OSError) as e:
+        print(f"{_PROG}: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
