@@ -201,6 +201,9 @@ _TABLE: list[tuple[str, Severity, str, str, str]] = [
     ("RB-BTY-002", E, "beauty",
      "A bundle declaring composite:delta MUST reference both a beauty image and a base look.",
      "composite:delta declared but {detail}"),
+    ("RB-BTY-003", E, "beauty",
+     "A runtime asked for delta mode MUST refuse a bundle that does not declare composite:delta.",
+     "delta mode needs a bundle that declares composite:delta ({detail}); render in direct mode"),
     # --- looks ------------------------------------------------------------------------------
     ("RB-LOOK-001", E, "looks",
      "A look MUST validate against spec/look.schema.json.",

@@ -9,6 +9,7 @@ resolves them against the bundle root and may not leave it.
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from importlib import resources
@@ -50,9 +51,30 @@ class ResolvedLook:
     lights: dict[str, LightLook] = field(default_factory=dict)
 
 
+def _non_finite(doc: object, ptr: str = "") -> str | None:
+    """JSON pointer of the first NaN/Infinity number (Python's json accepts them; JSON does not)."""
+    if isinstance(doc, float) and not math.isfinite(doc):
+        return ptr or "/"
+    if isinstance(doc, dict):
+        items = doc.items()
+    elif isinstance(doc, list):
+        items = enumerate(doc)
+    else:
+        return None
+    for k, v in items:
+        hit = _non_finite(v, f"{ptr}/{k}")
+        if hit:
+            return hit
+    return None
+
+
 def check_look(doc: object, man: Manifest, where: str) -> list[Finding]:
     """All schema and name problems of a look document (RB-LOOK-001, -002, -004)."""
     out: list[Finding] = []
+    bad = _non_finite(doc)
+    if bad:
+        out.append(finding("RB-LOOK-001", Location(file=where, pointer=bad), pointer=bad,
+                           detail="NaN and Infinity are not JSON numbers"))
     validator = jsonschema.Draft202012Validator(look_schema())
     for e in sorted(validator.iter_errors(doc), key=lambda e: list(e.absolute_path)):
         ptr = "/" + "/".join(str(p) for p in e.absolute_path)
@@ -91,17 +113,24 @@ def resolve_look(doc: dict | None, man: Manifest, base_dir: str | None, where: s
             shininess=float(d.get("shininess", m.shininess)),
         )
         sl = SurfaceLook(mat, s.normal_map, s.height_map, s.height_scale, in_bundle=True)
-        if "normalMap" in d or "heightMap" in d:
-            nm, hm = d.get("normalMap"), d.get("heightMap")
-            for key, p in (("normalMap", nm), ("heightMap", hm)):
-                if p is not None and base_dir is None and asset_path_problem(p):
+        # Field by field (spec/look.md §5): a member the look sets replaces the default binding,
+        # null removes it, an absent member keeps it.
+        bindings = {"normalMap": (s.normal_map, True), "heightMap": (s.height_map, True)}
+        for key in ("normalMap", "heightMap"):
+            if key not in d:
+                continue
+            p = d[key]
+            if p is None:
+                bindings[key] = (None, True)
+            elif base_dir is None:
+                if asset_path_problem(p):
                     raise RelightError("RB-PKG-003", Location(file=where, pointer=f"/surfaces/{s.name}/{key}"), path=p)
-            if base_dir is None:
-                sl.normal_map, sl.height_map, sl.in_bundle = nm, hm, True
+                bindings[key] = (p, True)
             else:
-                sl.normal_map = os.path.normpath(os.path.join(base_dir, nm)) if nm else None
-                sl.height_map = os.path.normpath(os.path.join(base_dir, hm)) if hm else None
-                sl.in_bundle = False
+                bindings[key] = (os.path.normpath(os.path.join(base_dir, p)), False)
+        (nm, nm_in), (hm, hm_in) = bindings["normalMap"], bindings["heightMap"]
+        sl.normal_map, sl.height_map = nm, hm
+        sl.in_bundle = nm_in if nm else hm_in
         if sl.normal_map and sl.height_map:  # checked on the merged binding (spec/look.md)
             raise RelightError("RB-LOOK-004", Location(file=where, pointer=f"/surfaces/{s.name}"), name=s.name)
         sl.height_scale = float(d.get("heightScale", sl.height_scale))

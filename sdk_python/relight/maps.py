@@ -30,7 +30,11 @@ def load_image(data: bytes, name: str) -> np.ndarray:
     with tempfile.NamedTemporaryFile(suffix=suffix) as tmp:
         tmp.write(data)
         tmp.flush()
-        inp = oiio.ImageInput.open(tmp.name)
+        # Alpha is ignored (spec/shading.md §6): ask for unassociated colour, or OIIO would
+        # premultiply the RGB of a PNG with alpha.
+        config = oiio.ImageSpec()
+        config.attribute("oiio:UnassociatedAlpha", 1)
+        inp = oiio.ImageInput.open(tmp.name, config)
         if inp is None:
             raise MapError(f"{name}: cannot decode: {oiio.geterror() or 'unknown error'}")
         try:

@@ -165,3 +165,11 @@ def _bundle(tmp_path: Path) -> Path:
     p = tmp_path / "mb"
     relight.write_bundle(p, minimal_bundle_data())
     return p
+
+
+def test_delta_needs_the_feature(tmp_path: Path) -> None:
+    relight.write_bundle(tmp_path / "b", minimal_bundle_data(with_beauty=False))
+    r = OnnxRenderer(tmp_path / "b")
+    with pytest.raises(relight.RelightError) as e:
+        r.render(None, "delta")
+    assert e.value.code == "RB-BTY-003"

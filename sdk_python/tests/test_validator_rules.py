@@ -277,7 +277,7 @@ def _custom_cases() -> dict[str, Callable[[Path], Path]]:
 
 
 CUSTOM = _custom_cases()
-RUNTIME_ONLY = {"RB-FEA-002"}  # not a bundle defect: tested in test_format.py (require_features)
+RUNTIME_ONLY = {"RB-FEA-002", "RB-BTY-003"}  # runtime refusals, not bundle defects: test_format.py, test_onnx.py
 
 
 def test_every_rule_has_a_case() -> None:

@@ -22,6 +22,7 @@ from ..look import ResolvedLook, SurfaceLook, load_look, resolve_look
 from ..maps import MapError, load_height_map, load_normal_map
 from ..model import NO_PAGE, PAGE_LIT, PAGE_MIXED
 from ..reader import Bundle, open_bundle
+from ..validate import validate
 from .graph import GRAPH_FEATURES, build_graph
 
 __all__ = ["OnnxRenderer", "light_samples", "DEFAULT_CHUNK_ELEMENTS"]
@@ -77,9 +78,15 @@ class OnnxRenderer:
     """
 
     def __init__(self, bundle: Bundle | str | os.PathLike, providers: list[str] | None = None,
-                 model: str | os.PathLike | None = None, chunk_elements: int = DEFAULT_CHUNK_ELEMENTS) -> None:
+                 model: str | os.PathLike | None = None, chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
+                 validate_bundle: bool = True) -> None:
         self.bundle = bundle if isinstance(bundle, Bundle) else open_bundle(bundle)
         m = self.bundle.manifest
+        if validate_bundle:
+            # A runtime never makes an image from a bundle the validator rejects (conformance/README.md).
+            rep = validate(self.bundle.path, memory_limit=self.bundle.memory_limit)
+            if rep.errors:
+                raise RelightError.from_finding(rep.errors[0])
         require_features(m, GRAPH_FEATURES, "onnx")
         providers = providers or ["CPUExecutionProvider"]
         missing = [p for p in providers if p not in ort.get_available_providers()]
@@ -237,8 +244,9 @@ class OnnxRenderer:
         if mode == "direct":
             return d
         b = self.bundle
-        if "composite:delta" not in b.manifest.features or b.base_look is None or b.beauty() is None:
-            raise RelightError("RB-BTY-002", Location(file="bundle.usda"), detail="delta mode needs a beauty and a base look")
+        if "composite:delta" not in b.manifest.features:
+            raise RelightError("RB-BTY-003", Location(file="bundle.usda", pointer="/customLayerData/relight/features"),
+                               detail=f"features are {b.manifest.features}")
         if self._base is None:
             self._base = self.direct(self.base_look())
         return b.beauty() + (d - self._base)
