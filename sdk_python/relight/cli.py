@@ -47,6 +47,15 @@ def _cmd_rules(a: argparse.Namespace) -> int:
 
 
 def _cmd_demo(a: argparse.Namespace) -> int:
+    if not a.synthetic:
+        try:
+            from relight_tools.demo import run_demo as full_demo  # needs the tools and torch extras
+        except ImportError as e:
+            print(f"relight demo: the full demo needs {e.name!r} (pip install 'relight[all]'); "
+                  "running the synthetic bundle demo instead", file=sys.stderr)
+        else:
+            full_demo(Path(a.output), size=a.size)
+            return 0
     from .demo import run_demo
 
     run_demo(Path(a.output), size=a.size)
@@ -110,9 +119,12 @@ def main(argv: list[str] | None = None) -> int:
     k.set_defaults(fn=_cmd_pack)
     r = sub.add_parser("rules", help="print the rule/issue-code registry as Markdown")
     r.set_defaults(fn=_cmd_rules)
-    d = sub.add_parser("demo", help="build the built-in synthetic demo bundle, validate, pack and preview it")
+    d = sub.add_parser("demo", help="bake the demo bathroom, re-shade several looks, write PNGs and an HTML page")
     d.add_argument("-o", "--output", default="out/demo", help="output folder (default out/demo)")
-    d.add_argument("--size", choices=("tiny", "small"), default="tiny", help="tiny: 96x128, small: 202x270 with 2x2 SS")
+    d.add_argument("--size", choices=("tiny", "small"), default="tiny",
+                   help="tiny: the 101x135 bathroom (seconds); small: 808x1080 like the seed (minutes)")
+    d.add_argument("--synthetic", action="store_true",
+                   help="only the numpy-built synthetic room bundle (no Mitsuba, no renderer)")
     d.set_defaults(fn=_cmd_demo)
     _add_plugins(sub)
     a, extra = p.parse_known_args(argv)

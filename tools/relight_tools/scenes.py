@@ -245,11 +245,13 @@ class DemoScene:
         return SCENE_DIR / f"{self.name}.xml"
 
 
-_PORCELAIN = '<bsdf type="plastic"><rgb name="diffuse_reflectance" value="0.86, 0.86, 0.84"/><float name="int_ior" value="1.5"/></bsdf>'
+# Rough rather than smooth coatings: a delta-specular mirror or glaze makes diffuse -> mirror -> light
+# caustic paths that next-event estimation cannot sample, i.e. fireflies in a 256-spp beauty.
+_PORCELAIN = '<bsdf type="roughplastic"><rgb name="diffuse_reflectance" value="0.86, 0.86, 0.84"/><float name="int_ior" value="1.5"/><float name="alpha" value="0.08"/></bsdf>'
 _WOOD = '<bsdf type="diffuse"><rgb name="reflectance" value="0.42, 0.30, 0.20"/></bsdf>'
 _WHITE = '<bsdf type="diffuse"><rgb name="reflectance" value="0.85, 0.85, 0.85"/></bsdf>'
 _STONE = '<bsdf type="diffuse"><rgb name="reflectance" value="0.60, 0.58, 0.55"/></bsdf>'
-_MIRROR = '<bsdf type="conductor"><string name="material" value="Ag"/></bsdf>'
+_MIRROR = '<bsdf type="roughconductor"><string name="material" value="Ag"/><float name="alpha" value="0.04"/></bsdf>'
 _CHROME = '<bsdf type="roughconductor"><string name="material" value="Cr"/><float name="alpha" value="0.15"/></bsdf>'
 
 

@@ -87,9 +87,10 @@
         <transform name="to_world">
             <matrix value="0.85 0 0 -1.45 0 0.29 0 0.29 0 0 0.375 -3.025 0 0 0 1" />
         </transform>
-        <bsdf type="plastic">
+        <bsdf type="roughplastic">
             <rgb name="diffuse_reflectance" value="0.86, 0.86, 0.84" />
             <float name="int_ior" value="1.5" />
+            <float name="alpha" value="0.08" />
         </bsdf>
     </shape>
     <shape type="cube" id="Vanity">
@@ -104,44 +105,49 @@
         <transform name="to_world">
             <matrix value="0.62 0 0 1 0 0.03 0 0.83 0 0 0.25 -3.15 0 0 0 1" />
         </transform>
-        <bsdf type="plastic">
+        <bsdf type="roughplastic">
             <rgb name="diffuse_reflectance" value="0.86, 0.86, 0.84" />
             <float name="int_ior" value="1.5" />
+            <float name="alpha" value="0.08" />
         </bsdf>
     </shape>
     <shape type="cube" id="Mirror">
         <transform name="to_world">
             <matrix value="0.5 0 0 1 0 0.425 0 1.525 0 0 0.01 -3.39 0 0 0 1" />
         </transform>
-        <bsdf type="conductor">
+        <bsdf type="roughconductor">
             <string name="material" value="Ag" />
+            <float name="alpha" value="0.04" />
         </bsdf>
     </shape>
     <shape type="cube" id="ToiletTank">
         <transform name="to_world">
             <matrix value="0.09 0 0 -2.21 0 0.19 0 0.59 0 0 0.22 -1.7 0 0 0 1" />
         </transform>
-        <bsdf type="plastic">
+        <bsdf type="roughplastic">
             <rgb name="diffuse_reflectance" value="0.86, 0.86, 0.84" />
             <float name="int_ior" value="1.5" />
+            <float name="alpha" value="0.08" />
         </bsdf>
     </shape>
     <shape type="cylinder" id="ToiletBowl">
         <point name="p0" value="-1.86, 0, -1.7" />
         <point name="p1" value="-1.86, 0.4, -1.7" />
         <float name="radius" value="0.19" />
-        <bsdf type="plastic">
+        <bsdf type="roughplastic">
             <rgb name="diffuse_reflectance" value="0.86, 0.86, 0.84" />
             <float name="int_ior" value="1.5" />
+            <float name="alpha" value="0.08" />
         </bsdf>
     </shape>
     <shape type="disk" id="ToiletBowlTop">
         <transform name="to_world">
             <matrix value="0.19 0 0 -1.86 0 0 0.19 0.4 0 -0.19 0 -1.7 0 0 0 1" />
         </transform>
-        <bsdf type="plastic">
+        <bsdf type="roughplastic">
             <rgb name="diffuse_reflectance" value="0.86, 0.86, 0.84" />
             <float name="int_ior" value="1.5" />
+            <float name="alpha" value="0.08" />
         </bsdf>
     </shape>
     <shape type="cube" id="Cabinet">

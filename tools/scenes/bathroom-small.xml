@@ -87,27 +87,30 @@
         <transform name="to_world">
             <matrix value="0.22 0 0 -0.55 0 0.19 0 0.59 0 0 0.09 -2.51 0 0 0 1" />
         </transform>
-        <bsdf type="plastic">
+        <bsdf type="roughplastic">
             <rgb name="diffuse_reflectance" value="0.86, 0.86, 0.84" />
             <float name="int_ior" value="1.5" />
+            <float name="alpha" value="0.08" />
         </bsdf>
     </shape>
     <shape type="cylinder" id="ToiletBowl">
         <point name="p0" value="-0.55, 0, -2.16" />
         <point name="p1" value="-0.55, 0.4, -2.16" />
         <float name="radius" value="0.19" />
-        <bsdf type="plastic">
+        <bsdf type="roughplastic">
             <rgb name="diffuse_reflectance" value="0.86, 0.86, 0.84" />
             <float name="int_ior" value="1.5" />
+            <float name="alpha" value="0.08" />
         </bsdf>
     </shape>
     <shape type="disk" id="ToiletBowlTop">
         <transform name="to_world">
             <matrix value="0.19 0 0 -0.55 0 0 0.19 0.4 0 -0.19 0 -2.16 0 0 0 1" />
         </transform>
-        <bsdf type="plastic">
+        <bsdf type="roughplastic">
             <rgb name="diffuse_reflectance" value="0.86, 0.86, 0.84" />
             <float name="int_ior" value="1.5" />
+            <float name="alpha" value="0.08" />
         </bsdf>
     </shape>
     <shape type="cube" id="Vanity">
@@ -122,17 +125,19 @@
         <transform name="to_world">
             <matrix value="0.37 0 0 0.5 0 0.03 0 0.83 0 0 0.24 -2.36 0 0 0 1" />
         </transform>
-        <bsdf type="plastic">
+        <bsdf type="roughplastic">
             <rgb name="diffuse_reflectance" value="0.86, 0.86, 0.84" />
             <float name="int_ior" value="1.5" />
+            <float name="alpha" value="0.08" />
         </bsdf>
     </shape>
     <shape type="cube" id="Mirror">
         <transform name="to_world">
             <matrix value="0.3 0 0 0.5 0 0.4 0 1.5 0 0 0.01 -2.59 0 0 0 1" />
         </transform>
-        <bsdf type="conductor">
+        <bsdf type="roughconductor">
             <string name="material" value="Ag" />
+            <float name="alpha" value="0.04" />
         </bsdf>
     </shape>
     <shape type="disk" id="CeilingLight">
