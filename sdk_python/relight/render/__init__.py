@@ -1,1 +1,19 @@
-"""(placeholder package; implementation lands with its issue)"""
+"""relight.render: the run-time renderer of Relight Bundles (torch; CPU and CUDA, one code path).
+
+    from relight.render import Renderer
+    r = Renderer("room.usdz", device="cpu")      # loads G-buffers, pages, pools once
+    img = r.render("look.json", mode="delta")     # float32 [H, W, 3]
+    img2 = r.render(other_look)                   # reuses everything loaded and cached
+
+Modules: ``renderer`` (the API, per-surface work and its cache, composite modes), ``shading``
+(the per-pair kernel and the rest of the shading math as torch functions), ``scene`` (loading a
+bundle into device tensors), ``looks`` (Looks and maps read strictly per spec/look.md),
+``reference`` (the slow, obvious float64 implementation of spec/shading.md the fast path is tested
+against), ``metrics`` (PSNR, relative MSE, FLIP), ``bench`` + ``benchscene`` (``relight bench``),
+``cli`` (``relight render``, ``relight bench``).
+"""
+
+from .renderer import SUPPORTED_FEATURES, Renderer, RenderStats
+from .shading import combine_weights, pair_sums
+
+__all__ = ["Renderer", "RenderStats", "SUPPORTED_FEATURES", "pair_sums", "combine_weights"]
