@@ -159,7 +159,9 @@ class OnnxRenderer:
         m = self.bundle.manifest
         if isinstance(look, ResolvedLook):
             return look
-        if look is None:
+        if look is None:  # as the torch renderer: the base look, else the default materials
+            if self.bundle.base_look is not None:
+                return self.base_look()
             return resolve_look({"relightLook": "1.0"}, m, None, "<defaults>")
         if isinstance(look, dict):
             return resolve_look(look, m, os.getcwd(), "<look>")

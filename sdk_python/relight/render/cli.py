@@ -37,6 +37,18 @@ def _write_atomic(path: Path, write) -> None:
         raise
 
 
+def _write_output(out: Path, kind: str, img, ev: float) -> None:
+    import numpy as np
+
+    from relight.imageio import to_srgb8, write_exr_rgb, write_png
+
+    if kind == ".png":
+        _write_atomic(out, lambda p: write_png(p, to_srgb8(img, ev)))
+    else:
+        scaled = img if ev == 0.0 else (img * np.float32(2.0 ** ev)).astype(np.float32)
+        _write_atomic(out, lambda p: write_exr_rgb(p, scaled))
+
+
 def cmd_render(a: argparse.Namespace) -> int:
     out = Path(a.output)
     kind = out.suffix.lower()
@@ -51,6 +63,26 @@ def cmd_render(a: argparse.Namespace) -> int:
     from .renderer import Renderer
 
     compile_ = {"auto": None, "on": True, "off": False}[a.compile]
+    if a.backend == "onnx":
+        import time
+
+        from relight.onnx.runtime import OnnxRenderer
+
+        providers = {"cpu": ["CPUExecutionProvider"], "cuda": ["CUDAExecutionProvider", "CPUExecutionProvider"]}.get(a.device)
+        if providers is None:
+            raise ValueError(f"--device {a.device!r}: use cpu or cuda")
+        ro = OnnxRenderer(a.bundle, providers=providers)
+        t0 = time.perf_counter()
+        img = ro.render(a.look, a.mode)
+        ms = (time.perf_counter() - t0) * 1e3
+        if not np.isfinite(img).all():
+            raise ValueError(f"render of {a.bundle} produced non-finite values; nothing written")
+        _write_output(out, kind, img, float(a.exposure))
+        if not a.quiet:
+            m = ro.bundle.manifest
+            print(f"wrote {out} ({m.width}x{m.height}, mode {a.mode}, onnxruntime {providers[0]}): render {ms:.1f} ms",
+                  file=sys.stderr)
+        return 0
     r = Renderer(a.bundle, device=a.device, compile=compile_)
     img = r.render(a.look, a.mode)
     if not np.isfinite(img).all():  # never expected (spec §15); refuse rather than write garbage
@@ -80,6 +112,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mode", choices=("direct", "delta"), default="direct",
                    help="direct: relit direct light only; delta: beauty + D(look) - D(base) (default direct)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    p.add_argument("--backend", choices=("torch", "onnx"), default="torch",
+                   help="torch: relight.render.Renderer; onnx: the exported graph on onnxruntime (relight.onnx)")
     p.add_argument("--exposure", type=float, default=0.0, metavar="EV",
                    help="exposure in stops: the image is multiplied by 2^EV before writing (default 0)")
     p.add_argument("--compile", choices=("auto", "on", "off"), default="auto",
