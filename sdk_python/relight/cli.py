@@ -67,7 +67,7 @@ def _cmd_demo(a: argparse.Namespace) -> int:
 #: and its commands then answer with the pip extra to install.
 PLUGINS: dict[str, tuple[str, list[str]]] = {
     "relight.render.cli": ("torch", ["render", "bench"]),
-    "relight.onnx.cli": ("onnx", ["export-onnx"]),
+    "relight.onnx.cli": ("onnx", ["export-onnx", "bench-onnx"]),
     "relight_conformance.cli": ("test", ["conformance"]),
     "relight_tools.cli": ("tools", ["bake", "import-aovs", "maps", "reference", "compare"]),
 }

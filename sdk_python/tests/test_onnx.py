@@ -173,3 +173,23 @@ def test_delta_needs_the_feature(tmp_path: Path) -> None:
     with pytest.raises(relight.RelightError) as e:
         r.render(None, "delta")
     assert e.value.code == "RB-BTY-003"
+
+
+#: Torch (float32, its own summation order) against the ONNX graph (float32): both round the same
+#: float64 definition; measured max difference 3.7e-5 of a peak of 1.2-2.1 on the synthetic rooms
+#: (relight bench-onnx). 1e-4 of the peak leaves ~3x margin.
+TORCH_PARITY_OF_PEAK = 1e-4
+
+
+@pytest.mark.parametrize("kw", [dict(ss_geometry=1, ss_uv=2, rect_light=True), dict(ss_geometry=2, ss_uv=2, curved=True)])
+def test_parity_with_the_torch_renderer(kw: dict, tmp_path: Path) -> None:
+    from relight.render import Renderer
+
+    relight.write_bundle(tmp_path / "b", make_room(width=24, height=32, samples=40, page_size=8, **kw))
+    look = {"relightLook": "1.0", "surfaces": {"BackWall": {"baseColor": [0.2, 0.4, 0.8], "shininess": 800.0,
+                                                            "uvTransform": {"scale": [2, 1.5], "rotationDeg": 30}}}}
+    for mode in ("direct", "delta"):
+        a = np.asarray(Renderer(tmp_path / "b", device="cpu").render(look, mode))
+        b = OnnxRenderer(tmp_path / "b").render(look, mode)
+        peak = float(np.abs(a).max())
+        assert np.abs(a - b).max() <= TORCH_PARITY_OF_PEAK * peak, (mode, float(np.abs(a - b).max()), peak)

@@ -11,7 +11,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from relight.render import Renderer
-from relight.render.bench import SEED_TABLE_5_1, Plan, report, run_bench
+from relight.render.bench import Plan, report, run_bench
 from relight.synthetic import make_room
 
 #: torch.compile fuses the kernel into one loop (FMA contraction, vectorised exp/log): measured
@@ -53,7 +53,6 @@ def test_bench_smoke(tmp_path: Path) -> None:
     inp.close()
     text = report(res)
     assert "Table 5.1" in text and "Table 5.2" in text and "< 16.66" in text
-    assert str(SEED_TABLE_5_1[16][8]) not in text  # 8x8 is not in this plan
     inter = data["interactive"]
     assert inter["base colour change (no pair work)"]["recomputed"] == []
     assert inter["one-surface shininess change"]["recomputed"] == ["BackWall"]

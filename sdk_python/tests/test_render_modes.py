@@ -17,13 +17,13 @@ from minimal import minimal_bundle_data
 
 #: relight.synthetic shades its beauty with its own float64 code (direct + 0.03 rho ambient). On
 #: fully covered pixels beauty - ambient is our direct image up to float32 arithmetic: measured
-#: worst relative difference 4.6e-6 (24x32 room, disc + rect, pixels > 1e-3); 1e-4 leaves ~20x
+#: worst relative difference 4.4e-6 (24x32 room, disc + rect, pixels > 1e-3); 1e-4 leaves ~20x
 #: margin and still catches any modelling difference (> 1e-2).
 SYNTHETIC_REL = 1e-4
 #: ... with an absolute floor for dark pixels: 1e-5 of the brightest direct pixel (~2).
 SYNTHETIC_ABS = 2e-5
 #: Delta vs the float64 reference: beauty (~0.1..2) + a difference of two direct images. The error
-#: scales with the direct terms, not with their difference: measured worst 2.9e-6 of
+#: scales with the direct terms, not with their difference: measured worst 2.3e-6 of
 #: max(|D(look)|, |D(base)|); the bound is the per-pixel budget of the direct comparison
 #: (test_render_reference.REL_TOL = 2e-4, derived there) on that scale, plus a floor above the
 #: float32 rounding of beauty + bracket (2^-24 * ~4 = 2.4e-7).
@@ -137,8 +137,9 @@ def test_light_multipliers_are_linear_and_untouched_surfaces_keep_their_pixels(t
 def test_mode_errors(tmp_path: Path) -> None:
     b = relight.write_bundle(tmp_path / "b", minimal_bundle_data(with_beauty=False))
     r = Renderer(b)
-    with pytest.raises(ValueError, match="composite:delta"):
+    with pytest.raises(relight.RelightError) as e:
         r.render(None, "delta")
+    assert e.value.code == "RB-BTY-003" and "composite:delta" in str(e.value)
     with pytest.raises(ValueError, match="mode"):
         r.render(None, "beauty")  # type: ignore[arg-type]
 

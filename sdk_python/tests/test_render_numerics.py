@@ -17,10 +17,11 @@ from relight.visibility import build_light_visibility
 from minimal import stratified_disc
 
 #: Fast (float32) vs reference (float64) on the extreme scenes, relative per pixel. Measured worst
-#: over the cases below: 1.8e-3, the shininess-1e5 highlight, where (n.h)^s amplifies the float32
+#: over the cases below: 4.3e-3, the shininess-1e5 highlight, where (n.h)^s amplifies the float32
 #: error of n.h (~6e-8) by s: 1e5 * 6e-8 = 6e-3 is the analytic bound. 1e-2 holds that bound with
-#: margin. The other cases measured <= 8.5e-6 (the light 1e-4 from the surface: light-centred
-#: float32 coordinates keep 1/dist^2 accurate where camera-relative ones would lose ~1e-3).
+#: margin. The other cases measured <= 5.4e-7 (the light 1e-4 from the surface: light-centred
+#: float32 coordinates keep 1/dist^2 accurate; camera-relative ones, rounded at |y| ~ 3, would carry
+#: ~2^-24 * 3 / 1e-4 ~ 2e-3 of dist, by estimate).
 EXTREME_REL = 1e-2
 EXTREME_ABS = 1e-9
 #: Grazing view (n.w_o ~ 1e-3) with a glossy mirror reflection, error relative to the image peak:

@@ -26,9 +26,9 @@ from minimal import minimal_bundle_data
 
 #: Per-pixel tolerance of the float32 fast path against the float64 reference, relative to the
 #: pixel's value. Derived from measurement over every case below (pixels > 1e-3): the largest
-#: relative difference was 3.6e-5, for the all-features look on the curved room (a shininess-1000
+#: relative difference was 3.3e-5, for the all-features look on the curved room (a shininess-1000
 #: highlight: (n.h)^s turns the ~6e-8 float32 error of n.h into up to s * 6e-8 = 6e-5 relative);
-#: the base looks stay below 4e-6. 2e-4 leaves a margin of ~5x over the worst measurement and
+#: the base looks stay below 3.6e-6. 2e-4 leaves a margin of ~6x over the worst measurement and
 #: still fails any modelling error (a missing cosine, a wrong Fresnel weight or a texel off by one
 #: change pixels by more than 1e-2).
 REL_TOL = 2e-4

@@ -33,3 +33,6 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("-o", "--output", required=True, help="output .onnx path")
     e.add_argument("--features", nargs="*", help="features the graph must support (checked; the one graph supports all 1.0 features)")
     e.set_defaults(fn=_export)
+    from .bench import add_commands as add_bench
+
+    add_bench(sub)

@@ -7,10 +7,9 @@
 
 Modules: ``renderer`` (the API, per-surface work and its cache, composite modes), ``shading``
 (the per-pair kernel and the rest of the shading math as torch functions), ``scene`` (loading a
-bundle into device tensors), ``looks`` (Looks and maps read strictly per spec/look.md),
-``reference`` (the slow, obvious float64 implementation of spec/shading.md the fast path is tested
-against), ``metrics`` (PSNR, relative MSE, FLIP), ``bench`` + ``benchscene`` (``relight bench``),
-``cli`` (``relight render``, ``relight bench``).
+bundle into device tensors), ``reference`` (the slow, obvious float64 implementation of
+spec/shading.md the fast path is tested against), ``metrics`` (PSNR, relative MSE, FLIP),
+``bench`` + ``benchscene`` (``relight bench``), ``cli`` (``relight render``, ``relight bench``).
 """
 
 from .renderer import SUPPORTED_FEATURES, Renderer, RenderStats

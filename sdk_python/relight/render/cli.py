@@ -8,6 +8,7 @@ conformance runner: on any rejection it exits non-zero with a coded message and 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import tempfile
@@ -56,9 +57,9 @@ def cmd_render(a: argparse.Namespace) -> int:
         raise ValueError(f"output {out}: unsupported extension {out.suffix!r}; use .exr (linear float) or .png (sRGB 8-bit)")
     if out.exists() and out.is_dir():
         raise ValueError(f"output {out} is a directory")
+    if not math.isfinite(float(a.exposure)):
+        raise ValueError(f"--exposure {a.exposure!r}: must be a finite number of stops")
     import numpy as np
-
-    from relight.imageio import to_srgb8, write_exr_rgb, write_png
 
     from .renderer import Renderer
 
@@ -87,12 +88,7 @@ def cmd_render(a: argparse.Namespace) -> int:
     img = r.render(a.look, a.mode)
     if not np.isfinite(img).all():  # never expected (spec §15); refuse rather than write garbage
         raise ValueError(f"render of {a.bundle} produced non-finite values; nothing written")
-    ev = float(a.exposure)
-    if kind == ".png":
-        _write_atomic(out, lambda p: write_png(p, to_srgb8(img, ev)))
-    else:
-        scaled = img if ev == 0.0 else (img * np.float32(2.0 ** ev)).astype(np.float32)
-        _write_atomic(out, lambda p: write_exr_rgb(p, scaled))
+    _write_output(out, kind, img, float(a.exposure))
     st = r.stats
     if not a.quiet:
         print(f"wrote {out} ({r.manifest.width}x{r.manifest.height}, mode {a.mode}, {r.device}): "

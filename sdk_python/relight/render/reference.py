@@ -17,11 +17,11 @@ import os
 import numpy as np
 
 from relight.errors import Location, RelightError
-from relight.look import ResolvedLook, SurfaceLook
+from relight.look import ResolvedLook, SurfaceLook, load_look, resolve_look
+from relight.maps import load_image
 from relight.model import PAGE_LIT, PAGE_OCCLUDED
 from relight.reader import Bundle
 
-from .looks import load_look_strict, map_source, resolve_look_strict
 from .scene import MemoryBundle, as_bundle
 
 __all__ = ["reference_render", "reference_direct", "decode_normal_map_f64", "height_map_normals_f64", "texture_f64"]
@@ -140,12 +140,17 @@ def _load_maps(bundle, look: ResolvedLook) -> dict[str, np.ndarray | None]:
                 with open(path, "rb") as f:
                     data = f.read()
         except (FileNotFoundError, KeyError, OSError):
+            if sl.in_bundle:
+                raise RelightError("RB-PKG-002", Location(file=path), path=path)
             raise RelightError("RB-LOOK-003", where, path=path, detail="does not exist")
-        try:
-            px = map_source(data, path, "normal" if sl.normal_map else "height")
+        try:  # the stored values in OpenImageIO's channel order (alpha unassociated), shading.md §6-§7
+            px = load_image(data, path)
         except Exception as e:
             raise RelightError("RB-LOOK-003", where, path=path, detail=f"does not decode: {e}")
-        out[name] = decode_normal_map_f64(px) if sl.normal_map else height_map_normals_f64(px, sl.height_scale)
+        if sl.normal_map and px.shape[2] < 3:
+            raise RelightError("RB-LOOK-003", where, path=path, detail=f"a normal map needs 3 channels, has {px.shape[2]}")
+        out[name] = (decode_normal_map_f64(px[..., :3]) if sl.normal_map
+                     else height_map_normals_f64(px[..., 0], sl.height_scale))
     return out
 
 
@@ -245,16 +250,16 @@ def reference_render(bundle, look: ResolvedLook | dict | str | os.PathLike | Non
     ``look``: as :meth:`relight.render.Renderer.resolve` (None = the base look)."""
     b = as_bundle(bundle)
     man = b.manifest
-    base = resolve_look_strict(b.base_look if b.base_look is not None else {"relightLook": "1.0"}, man, None,
+    base = resolve_look(b.base_look if b.base_look is not None else {"relightLook": "1.0"}, man, None,
                                "bundle.usda#baseLook")
     if look is None:
         rl = base
     elif isinstance(look, ResolvedLook):
         rl = look
     elif isinstance(look, dict):
-        rl = resolve_look_strict(look, man, str(base_dir or os.getcwd()), "<look>")
+        rl = resolve_look(look, man, str(base_dir or os.getcwd()), "<look>")
     else:
-        rl = load_look_strict(look, man)
+        rl = load_look(look, man)
     D = reference_direct(b, rl)
     if mode == "direct":
         return D

@@ -34,12 +34,12 @@ import torch
 from relight.errors import Location, RelightError
 from relight.features import require_features
 from relight.format import FEATURES
-from relight.look import ResolvedLook, SurfaceLook
+from relight.look import ResolvedLook, SurfaceLook, load_look, resolve_look
+from relight.maps import load_height_map, load_normal_map
 from relight.model import BundleData, PAGE_LIT, PAGE_MIXED
 from relight.reader import Bundle
 from relight.validate import validate as validate_bundle
 
-from .looks import load_look_strict, map_texels, resolve_look_strict
 from .scene import MemoryBundle, Scene, SurfaceData, as_bundle, load_scene
 from .shading import combine_weights, pair_sums, perturb_normals
 
@@ -199,7 +199,7 @@ class Renderer:
         """The bundle's base look (embedded in the manifest), or the default materials if none."""
         if self._base_look is None:
             doc = self.bundle.base_look if self.bundle.base_look is not None else {"relightLook": "1.0"}
-            self._base_look = resolve_look_strict(doc, self.manifest, None, "bundle.usda#baseLook")
+            self._base_look = resolve_look(doc, self.manifest, None, "bundle.usda#baseLook")
         return self._base_look
 
     def resolve(self, look: LookLike, base_dir: str | os.PathLike | None = None) -> ResolvedLook:
@@ -211,20 +211,20 @@ class Renderer:
         if isinstance(look, ResolvedLook):
             return look
         if isinstance(look, dict):
-            return resolve_look_strict(look, self.manifest, str(base_dir or os.getcwd()), "<look>")
-        return load_look_strict(look, self.manifest)
+            return resolve_look(look, self.manifest, str(base_dir or os.getcwd()), "<look>")
+        return load_look(look, self.manifest)
 
     def render(self, look: LookLike = None, mode: Mode = "direct", *, as_tensor: bool = False,
                base_dir: str | os.PathLike | None = None) -> np.ndarray | torch.Tensor:
         """Render a Look. ``mode``: ``direct`` (D(look), §13) or ``delta`` (beauty + D(look) -
-        D(base); the bundle must declare composite:delta). Returns float32 [H, W, 3] (numpy, or a
+        D(base); the bundle must declare composite:delta, else RB-BTY-003). Returns float32 [H, W, 3] (numpy, or a
         tensor on the renderer's device with ``as_tensor``). The Look is checked completely (all
         maps decoded) before any work, so a rejected Look changes nothing."""
         if mode not in ("direct", "delta"):
             raise ValueError(f"mode {mode!r} is not one of 'direct', 'delta'")
         if mode == "delta" and "composite:delta" not in self.manifest.features:
-            raise ValueError("mode 'delta' needs a bundle that declares composite:delta (a beauty image and a "
-                             f"base look); {getattr(self.bundle, 'path', 'this bundle')} does not; use mode 'direct'")
+            raise RelightError("RB-BTY-003", Location(file="bundle.usda", pointer="/customLayerData/relight/features"),
+                               detail=f"{getattr(self.bundle, 'path', 'this bundle')} declares {sorted(self.manifest.features)}")
         rl = self.resolve(look, base_dir)
         textures = self._textures_for(rl)
         if mode == "delta":
@@ -331,12 +331,13 @@ class Renderer:
                     with open(path, "rb") as f:
                         data = f.read()
             except (FileNotFoundError, KeyError):
-                raise RelightError("RB-LOOK-003", where, path=path,
-                                   detail="does not exist" + (" in the bundle" if in_bundle else ""))
+                if in_bundle:  # a referenced file of the bundle (bundle.md §3, look.md §8)
+                    raise RelightError("RB-PKG-002", Location(file=path), path=path)
+                raise RelightError("RB-LOOK-003", where, path=path, detail="does not exist")
             except OSError as e:
                 raise RelightError("RB-LOOK-003", where, path=path, detail=f"cannot be read: {e}")
             try:
-                tex = map_texels(data, path, kind, key[4] if kind == "height" else 1.0)
+                tex = load_normal_map(data, path) if kind == "normal" else load_height_map(data, path, key[4])
             except Exception as e:  # any decoder failure (OIIO, shape) is a map that does not decode
                 raise RelightError("RB-LOOK-003", where, path=path, detail=f"does not decode: {e}")
             t = torch.from_numpy(np.ascontiguousarray(tex, np.float32)).to(self.device)

@@ -1,0 +1,139 @@
+"""ONNX runtime against the torch renderer, on the same machine in one run: parity and speed.
+
+``relight bench-onnx [-o DIR] [--quick]`` renders the same bundles and looks with both runtimes and
+reports time per render (median after a warm-up), max and mean absolute difference, and the graph's
+size and operator count; writes JSON, CSV and a PNG bar chart.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["run_onnx_bench", "add_commands"]
+
+
+def _median_ms(fn, repeats: int) -> tuple[float, np.ndarray]:
+    out = fn()  # warm-up (and the image we compare)
+    if repeats == 0:
+        return float("nan"), out
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times), out
+
+
+def _scenes(quick: bool) -> list[tuple[str, dict]]:
+    if quick:
+        return [("room 48x64 1x1 SS, 64 samples", dict(width=48, height=64, samples=64, page_size=16))]
+    return [
+        ("room 101x135 1x1 SS, 64 samples", dict(width=101, height=135, samples=64, page_size=32)),
+        ("room 101x135 2x2/4x4 SS, 64 samples, window", dict(width=101, height=135, ss_geometry=2, ss_uv=4,
+                                                             samples=64, page_size=32, rect_light=True)),
+        ("room 202x270 1x1 SS, 128 samples, curved", dict(width=202, height=270, samples=128, page_size=32, curved=True)),
+    ]
+
+
+def run_onnx_bench(out: Path, quick: bool = False, repeats: int = 3) -> dict:
+    import onnx
+    import torch
+
+    from .. import write_bundle
+    from ..render import Renderer
+    from ..synthetic import make_room
+    from .graph import build_graph
+    from .runtime import OnnxRenderer
+
+    out.mkdir(parents=True, exist_ok=True)
+    model = build_graph()
+    graph_bytes = len(model.SerializeToString())
+    rows = []
+    look = {"relightLook": "1.0", "surfaces": {"BackWall": {"baseColor": [0.3, 0.45, 0.7], "shininess": 500.0}}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, kw in _scenes(quick):
+            path = Path(tmp) / f"b{len(rows)}"
+            write_bundle(path, make_room(**kw))
+            tr = Renderer(path, device="cpu")
+            orr = OnnxRenderer(path)
+            # A new look each call: the torch renderer caches per-surface results of a look it has
+            # seen, and the point here is the cost of real re-shading, not of a cache hit.
+            counter = iter(range(10**6))
+
+            def fresh() -> dict:
+                k = next(counter)
+                return {"relightLook": "1.0", "surfaces": {"BackWall": {"baseColor": [0.3, 0.45, 0.7],
+                                                                         "shininess": 500.0 + k}}}
+
+            _, t_img = _median_ms(lambda: tr.render(look, "direct"), 0)
+            _, o_img = _median_ms(lambda: orr.render(look, "direct"), 0)
+            t_ms, _ = _median_ms(lambda: tr.render(fresh(), "direct"), repeats)
+            o_ms, _ = _median_ms(lambda: orr.render(fresh(), "direct"), repeats)
+            d = np.abs(np.asarray(t_img, np.float64) - o_img)
+            peak = float(np.abs(t_img).max())
+            rows.append({"scene": name, "torch_ms": t_ms, "onnx_ms": o_ms, "onnx_over_torch": o_ms / t_ms,
+                         "max_abs_diff": float(d.max()), "mean_abs_diff": float(d.mean()), "peak": peak})
+            print(f"{name:<48} torch {t_ms:9.1f} ms   onnx {o_ms:9.1f} ms   (x{o_ms / t_ms:.2f})   "
+                  f"max|diff| {d.max():.2e} (peak {peak:.2f})   mean|diff| {d.mean():.2e}")
+    result = {
+        "machine": {"cpu": _cpu(), "python": platform.python_version(), "torch": torch.__version__,
+                    "torch_threads": torch.get_num_threads()},
+        "graph": {"bytes": graph_bytes, "nodes": len(model.graph.node), "opset": model.opset_import[0].version,
+                  "ops": sorted({n.op_type for n in model.graph.node})},
+        "repeats": repeats, "rows": rows,
+    }
+    (out / "onnx_vs_torch.json").write_text(json.dumps(result, indent=2) + "\n")
+    with open(out / "onnx_vs_torch.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    _plot(out / "onnx_vs_torch.png", rows)
+    print(f"graph: {graph_bytes} bytes, {len(model.graph.node)} nodes, opset {model.opset_import[0].version}; "
+          f"wrote {out}/onnx_vs_torch.{{json,csv,png}}")
+    return result
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _plot(path: Path, rows: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    y = np.arange(len(rows))
+    ax.barh(y - 0.2, [r["torch_ms"] for r in rows], height=0.4, label="torch (CPU)")
+    ax.barh(y + 0.2, [r["onnx_ms"] for r in rows], height=0.4, label="onnxruntime (CPU)")
+    ax.set_yticks(y, [r["scene"] for r in rows], fontsize=8)
+    ax.set_xlabel("ms per render (median)")
+    ax.legend()
+    ax.set_title("relight: ONNX runtime vs torch renderer, same machine, same run")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    b = sub.add_parser("bench-onnx", help="ONNX runtime vs torch renderer: parity and time per render (JSON, CSV, PNG)")
+    b.add_argument("-o", "--output", default="out/bench-onnx", help="output folder")
+    b.add_argument("--quick", action="store_true", help="one small scene (seconds)")
+    b.add_argument("--repeats", type=int, default=3, help="timed renders per point after one warm-up")
+    b.set_defaults(fn=lambda a: (run_onnx_bench(Path(a.output), a.quick, a.repeats), 0)[1])
