@@ -8,7 +8,7 @@ Each bug replaces one function of the oracle (or of its runtime wrapper) by a wr
 - seed-normal-decode: the seed's 8/16-bit decoding c/255*2-1 (c/65535*2-1): a flat texel tilts;
 - two-sided-lights: lights emit from both faces (|cos_l|, the seed's |cos theta'|);
 - half-world-positions: positions rounded to half in world space (the seed's storage), not camera-relative;
-- sdk-png-loader: PNG maps decoded with relight.maps.load_image, which multiplies color by alpha;
+- sdk-png-loader: PNG maps with colour premultiplied by alpha (relight.maps' old behaviour);
 - no-validation: the bundle validator is skipped (invalid bundles are shaded or crash);
 - nan-pixel: one output pixel is NaN;
 - half-output: the image is written with HALF channels (rounding 2^-11 of each value);
@@ -65,7 +65,16 @@ def _half_world() -> None:
 def _sdk_png_loader() -> None:
     from relight.maps import load_image
 
-    oracle.read_png = load_image
+    def premultiplied(data, name):
+        # What relight.maps did before it asked OpenImageIO for unassociated alpha.
+        px = load_image(data, name)
+        if px.ndim == 3 and px.shape[2] == 4:
+            a = px[..., 3:4].astype(np.float64) / np.iinfo(px.dtype).max
+            px = px.copy()
+            px[..., :3] = np.rint(px[..., :3] * a).astype(px.dtype)
+        return px
+
+    oracle.read_png = premultiplied
 
 
 def _no_validation() -> None:

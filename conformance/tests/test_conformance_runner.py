@@ -87,7 +87,7 @@ def test_world_space_half_positions_fail_far_from_the_origin() -> None:
 
 
 def test_premultiplying_png_loader_is_caught() -> None:
-    """relight.maps.load_image multiplies RGBA color by alpha; the spec ignores alpha."""
+    """A loader that premultiplies RGBA colour by alpha (relight.maps did, until fixed); the spec ignores alpha."""
     out = _outcome(run_suite(_broken("sdk-png-loader"), filters=["maps/normal-png8-rgba", "maps/normal-png16"]))
     assert out == {"maps/normal-png8-rgba": False, "maps/normal-png16": True}
 

@@ -106,7 +106,6 @@ def test_sample_exactly_at_a_shading_point_contributes_nothing() -> None:
     """dist = 0 (§15.3): with exactly representable coordinates the light-centred position of the
     subsample and the sample are both exactly 0, so every term of that pair is 0/0 or inf; the
     pair must drop out without a NaN reaching the sums."""
-    w = h = 8
     cx, cy = -0.125, -0.125  # centre of pixel (3, 4): binary fractions, exact in float32
     at = _disc(0.0, 0.1, np.array([[0.0, 0.0], [0.05, 0.0]]), center=(cx, cy), name="AtPoint")
     tilted = np.eye(4)

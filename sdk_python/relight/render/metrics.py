@@ -28,11 +28,10 @@ def rel_mse(ref: np.ndarray, img: np.ndarray) -> float:
 
 
 def flip_available() -> bool:
-    try:
-        import flip_evaluator  # noqa: F401
-    except Exception:
-        return False
-    return True
+    """Whether the ``flip_evaluator`` package (NVIDIA FLIP) can be imported."""
+    import importlib.util
+
+    return importlib.util.find_spec("flip_evaluator") is not None
 
 
 def mean_flip(ref: np.ndarray, img: np.ndarray) -> float | None:
