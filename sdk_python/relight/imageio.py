@@ -19,15 +19,20 @@ def to_srgb8(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     return np.round(s * 255.0).astype(np.uint8)
 
 
-def write_png(path: str | os.PathLike, img: np.ndarray) -> None:
-    """Write uint8 [H, W, C] (C = 1, 3 or 4) as PNG."""
+def write_png(path: str | os.PathLike, img: np.ndarray, compression: int | None = None) -> None:
+    """Write uint8 or uint16 [H, W] / [H, W, C] (C = 1, 3 or 4) as an 8- or 16-bit PNG;
+    ``compression`` is the zlib level (None: OpenImageIO's default)."""
     img = np.ascontiguousarray(img)
+    if img.dtype not in (np.uint8, np.uint16):
+        raise ValueError(f"write_png needs uint8 or uint16 pixels, got {img.dtype}")
     if img.ndim == 2:
         img = img[..., None]
     out = oiio.ImageOutput.create(str(path))
     if out is None:
         raise OSError(f"cannot create {path}: {oiio.geterror()}")
-    spec = oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], oiio.UINT8)
+    spec = oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], oiio.UINT8 if img.dtype == np.uint8 else oiio.UINT16)
+    if compression is not None:
+        spec.attribute("png:compressionLevel", compression)
     if not out.open(str(path), spec) or not out.write_image(img):
         err = out.geterror()
         out.close()

@@ -275,22 +275,10 @@ def make_map(kind: str, size: int = 512, seed: int = 0) -> MapSet:
 
 
 def write_png16(path: str | os.PathLike, img: np.ndarray) -> None:
-    """Write uint16 [H, W] or [H, W, C] as a 16-bit PNG (OpenImageIO)."""
-    import OpenImageIO as oiio
+    """Write uint16 [H, W] or [H, W, C] as a 16-bit PNG (zlib level 9)."""
+    from relight.imageio import write_png
 
-    img = np.ascontiguousarray(img, dtype=np.uint16)
-    if img.ndim == 2:
-        img = img[..., None]
-    out = oiio.ImageOutput.create(str(path))
-    if out is None:
-        raise OSError(f"cannot create {path}: {oiio.geterror()}")
-    spec = oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], oiio.UINT16)
-    spec.attribute("png:compressionLevel", 9)
-    if not out.open(str(path), spec) or not out.write_image(img):
-        err = out.geterror()
-        out.close()
-        raise OSError(f"cannot write {path}: {err}")
-    out.close()
+    write_png(path, np.asarray(img, dtype=np.uint16), compression=9)
 
 
 def _srgb8(linear: np.ndarray) -> np.ndarray:
