@@ -56,3 +56,14 @@ def test_bench_smoke(tmp_path: Path) -> None:
     inter = data["interactive"]
     assert inter["base colour change (no pair work)"]["recomputed"] == []
     assert inter["one-surface shininess change"]["recomputed"] == ["BackWall"]
+
+
+def test_bench_refuses_a_bad_scenes_file(tmp_path: Path, capsys) -> None:
+    from relight.cli import main
+
+    bad = tmp_path / "scenes.json"
+    bad.write_text('{"points": []}')
+    assert main(["bench", "--quick", "--scenes", str(bad), "-o", str(tmp_path / "out")]) == 1
+    err = capsys.readouterr().err
+    assert "not a result of relight bench-scenes" in err and str(bad) in err
+    assert not (tmp_path / "out" / "bench.json").exists()

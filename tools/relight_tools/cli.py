@@ -1,4 +1,4 @@
-"""``relight`` subcommands of the converters: bake, import-aovs, maps, reference, compare.
+"""``relight`` subcommands of the converters: bake, import-aovs, maps, reference, compare, bench-scenes.
 
 :func:`add_commands` is called by ``relight.cli``; every command raises ValueError (SceneError is
 one) for bad input, which ``relight`` prints and turns into exit status 1.
@@ -78,7 +78,7 @@ def _cmd_import_aovs(a: argparse.Namespace) -> int:
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
-    """Add bake, import-aovs, maps, reference and compare to ``relight``'s subparsers."""
+    """Add bake, import-aovs, maps, reference, compare and bench-scenes to ``relight``'s subparsers."""
     b = sub.add_parser("bake", help="bake a Mitsuba 3 scene into a bundle (G-buffers, visibility, beauty)",
                        formatter_class=_HELP_FORMAT,
                        description="Bake a Mitsuba 3 XML scene: area lights on disk/rectangle shapes become the "
@@ -152,6 +152,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     i.add_argument("--force", action="store_true")
     i.add_argument("--quiet", action="store_true")
     i.set_defaults(fn=_cmd_import_aovs)
+
+    from .accuracy import add_bench_scenes_command
+
+    add_bench_scenes_command(sub)
 
 
 if __name__ == "__main__":  # pragma: no cover

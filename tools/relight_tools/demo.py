@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-__all__ = ["run_demo", "DEMO_LOOKS", "SCENES"]
+__all__ = ["run_demo", "demo_look", "DEMO_LOOKS", "SCENES", "WALLS"]
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = {"tiny": "bathroom-small-tiny", "small": "bathroom-small"}
@@ -30,7 +30,9 @@ DEMO_LOOKS: list[tuple[str, str | None, dict]] = [
 ]
 
 
-def _look(kind: str | None, overrides: dict, maps_dir: Path, scale: float) -> dict:
+def demo_look(kind: str | None, overrides: dict, maps_dir: Path, scale: float) -> dict:
+    """The Look of one configurator choice: ``overrides`` (and the map ``kind``, tiled ``scale`` times
+    per UV unit) on the three walls."""
     surf = dict(overrides)
     if kind is not None:
         surf["normalMap"] = str(maps_dir / f"{kind}_normal.png")
@@ -78,7 +80,7 @@ def run_demo(out: Path, size: str = "tiny", beauty_spp: int = 1024) -> Path:
     write_png(out / "beauty.png", to_srgb8(beauty, exposure))
     rows = []
     for i, (title, kind, over) in enumerate(tqdm(DEMO_LOOKS, desc="looks", unit="look")):
-        look = _look(kind, over, maps_dir.resolve(), scale=2.0)
+        look = demo_look(kind, over, maps_dir.resolve(), scale=2.0)
         (out / f"look{i}.json").write_text(json.dumps(look, indent=2) + "\n")
         t0 = time.perf_counter()
         img = r.render(look, "delta")

@@ -98,7 +98,9 @@ def render_image(mi: ModuleType, scene: Any, cam: SceneCamera, integrator: Any, 
     with tqdm(total=spp, desc=desc, unit="spp", disable=not progress, leave=False) as bar:
         while done < spp:
             n = min(per_pass, spp - done)
-            img = mi.render(scene, sensor=sensor, integrator=integrator, spp=n, seed=seed * 1_000_003 + k)
+            # Mitsuba's seed is a uint32: fold the (seed, pass) pair into 32 bits
+            pass_seed = (seed * 1_000_003 + k) % (1 << 32)
+            img = mi.render(scene, sensor=sensor, integrator=integrator, spp=n, seed=pass_seed)
             acc += np.asarray(img, dtype=np.float64)[..., :3] * n
             done += n
             k += 1

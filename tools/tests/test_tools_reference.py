@@ -128,3 +128,12 @@ def test_reference_cli_writes_an_exr(tmp_path):
     assert run_cli(["reference", str(sc.xml), "--look", str(look), "--spp", "4", "-o", str(out), "--quiet"]) == 0
     img = read_rgb_exr(out)
     assert img.shape == (sc.height, sc.width, 3) and np.isfinite(img).all() and img.mean() > 0
+
+
+def test_reference_accepts_large_seeds():
+    """Mitsuba's sampler seed is a uint32; a user seed whose pass seeds pass 2^32 must still render."""
+    sc = SCENES["curved-tiny"]
+    a = render_reference(sc.xml, None, ReferenceOptions(spp=1, direct_only=True, seed=10**7, progress=False))
+    b = render_reference(sc.xml, None, ReferenceOptions(spp=1, direct_only=True, seed=10**7 + 1, progress=False))
+    assert np.isfinite(a).all() and a.max() > 0
+    assert not np.array_equal(a, b)

@@ -24,8 +24,9 @@ against the converged ground truth.
 Ground truth: the same room built with 4096 samples per light and a different seed, its visibility
 cast exactly (benchscene: make_room's occluder test), rendered with the same shading model. It is the
 converged estimator of the same model, so error against it is the Monte Carlo (sampling) error of N
-stored samples; the path-traced reference of ``relight reference`` (Mitsuba, issue 3) will replace
-it when it lands.
+stored samples. Error against an independent ground truth, Mitsuba's direct-light path tracing of
+the baked demo scenes, is ``relight bench-scenes`` (relight_tools.accuracy: it needs Mitsuba, which
+this module must not import); ``--scenes DIR/scenes.json`` adds its tables to this report.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ from .benchscene import room_scene
 from .metrics import mean_flip, psnr, rel_mse
 from .renderer import Renderer
 
-__all__ = ["Plan", "plan_for", "run_bench", "add_bench_command", "SEED_TABLE_5_1", "SEED_TABLE_5_2"]
+__all__ = ["Plan", "plan_for", "run_bench", "time_render", "report", "scenes_report", "add_bench_command", "SEED_TABLE_5_1", "SEED_TABLE_5_2"]
 
 #: Seed thesis, Table 5.1: ms on a GTX 1080 Ti, small scene 808x1080, one disc light; None = "< 16.66"
 #: (the application was capped at 60 fps).
@@ -154,12 +155,15 @@ class Point:
     extra: dict = field(default_factory=dict)
 
 
-def _time(r: Renderer, repeats: int) -> tuple[np.ndarray, list[float]]:
-    img = r.render()  # warm-up: first use compiles the kernel; caches allocator blocks
+def time_render(r: Renderer, repeats: int, look=None, mode: str = "direct") -> tuple[np.ndarray, list[float]]:
+    """Render ``look`` once to warm up (the first use compiles the kernel and caches allocator
+    blocks), then ``repeats`` times from scratch (cache cleared: all pair work each time). Returns
+    the last image and the times in ms (RenderStats.seconds: device-synchronised on CUDA)."""
+    img = r.render(look, mode)
     times = []
     for _ in range(repeats):
         r.clear_cache()
-        img = r.render()
+        img = r.render(look, mode)
         times.append(r.stats.seconds * 1e3)
     return img, times
 
@@ -169,7 +173,7 @@ def _measure(series: str, label: str, data, plan: Plan, gt: np.ndarray | None,
     """Time one configuration; errors against ``gt`` (converged at the same SS: the Monte Carlo
     error) and ``gt_top`` (converged at the highest SS of the sweep: sampling plus aliasing)."""
     r = Renderer(data, plan.device, compile=plan.compile)
-    img, times = _time(r, plan.repeats)
+    img, times = time_render(r, plan.repeats)
     st = r.stats
     man = r.manifest
     p = Point(series=series, label=label, width=man.width, height=man.height, ss=max(man.ss_geometry, man.ss_uv),
@@ -354,8 +358,8 @@ def run_bench(plan: Plan, out_dir: str | os.PathLike, progress: bool = True) -> 
               "points": [asdict(p) for p in points], "seconds": time.perf_counter() - t_start,
               "ground_truth": (f"make_room scene with {plan.gt_samples} samples per light, seed {GT_SEED}, exact "
                                "visibility, same shading model: the converged estimator of the same model "
-                               "(Monte Carlo error only); the Mitsuba path-traced reference (relight reference, "
-                               "issue 3) will replace it")}
+                               "(Monte Carlo error only); for error against Mitsuba on the baked demo scenes see "
+                               "relight bench-scenes (--scenes)")}
     (out / "bench.json").write_text(json.dumps(result, indent=2, default=float))
     _write_csv(out / "bench.csv", points)
     _plot(out / "bench.png", points, plan)
@@ -480,6 +484,30 @@ def report(result: dict) -> str:
     return "\n".join(lines)
 
 
+def scenes_report(result: dict) -> str:
+    """The result of ``relight bench-scenes`` (relight_tools.accuracy: the renderer against Mitsuba
+    ground truth on baked demo scenes) as text, one table per (scene, Look)."""
+    env = result["environment"]
+    lines = [f"relight bench-scenes on {env.get('gpu', env['cpu'])} (torch {env['torch']}, {env['threads']} threads), "
+             f"{result['seconds']:.0f} s; ground truth: {result['reference']['integrator']}, "
+             "spp per scene " + ", ".join(f"{k} {v}" for k, v in result["reference"]["spp"].items())
+             + "; errors on interior pixels (all subsamples of the pixel and its neighbours on one re-shadable "
+             "surface); 'PSNR corr': with the reference's own noise taken out ('-': not resolved)"]
+    pts = result["points"]
+    for g in sorted({(p["scene"], p["look"]) for p in pts}):
+        rows = [p for p in pts if (p["scene"], p["look"]) == g]
+        lines.append("")
+        lines.append(f"{g[0]} ({rows[0]['width']}x{rows[0]['height']}), look '{g[1]}': reference noise "
+                     f"{_fmt(rows[0]['reference_noise_psnr_db'], '.1f')} dB, interior {rows[0]['interior_fraction']:.0%} "
+                     "of the pixels")
+        lines.append(f"{'setting (geometry/UV SS, samples)':<38}{'ms':>9}{'pairs M':>9}{'PSNR dB':>9}{'PSNR corr':>10}{'FLIP':>8}"
+                     f"{'relMSE':>10}{'bundle MB':>10}")
+        for p in rows:
+            lines.append(f"{p['setting']:<38}{p['median_ms']:>9.1f}{p['pairs'] / 1e6:>9.1f}{_fmt(p['psnr_db'], '.2f'):>9}"
+                         f"{_fmt(p['psnr_corrected_db'], '.2f'):>10}{p['mean_flip']:>8.4f}{p['rel_mse']:>10.2e}{p['bundle_bytes'] / 2**20:>10.2f}")
+    return "\n".join(lines)
+
+
 def cmd_bench(a: argparse.Namespace) -> int:
     from .renderer import _resolve_device
 
@@ -488,8 +516,20 @@ def cmd_bench(a: argparse.Namespace) -> int:
     plan = plan_for(a.quick, a.device, compile=compile_, errors=not a.no_error, scale=a.scale)
     if a.repeats:
         plan.repeats = a.repeats
+    scenes = None
+    if a.scenes:
+        try:
+            scenes = json.loads(Path(a.scenes).read_text())
+            scenes_report(scenes)
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{a.scenes}: not a result of relight bench-scenes ({type(e).__name__}: {e}); "
+                             "run `relight bench-scenes -o DIR` and pass DIR/scenes.json") from None
     result = run_bench(plan, a.output, progress=not a.quiet)
     text = report(result)
+    if scenes is not None:
+        result["scenes"] = scenes
+        (Path(a.output) / "bench.json").write_text(json.dumps(result, indent=2, default=float))
+        text += "\n\nAccuracy against Mitsuba on the baked demo scenes (from " + a.scenes + "):\n" + scenes_report(scenes)
     Path(a.output, "bench.txt").write_text(text + "\n")
     print(text)
     print(f"wrote {Path(a.output) / 'bench.json'}, bench.csv, bench.png, bench.txt")
@@ -509,5 +549,8 @@ def add_bench_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scale", type=int, default=None, metavar="DIV",
                    help="divide the seed's image sizes by DIV per axis (default: CPU 8 for the small scene and "
                         "16 for the big one, CUDA 1 = full size)")
+    p.add_argument("--scenes", default=None, metavar="SCENES_JSON",
+                   help="add the result of `relight bench-scenes` (error against Mitsuba ground truth on the baked "
+                        "demo scenes) to the report and bench.json")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(fn=cmd_bench)

@@ -1,0 +1,397 @@
+"""``relight bench-scenes``: the renderer against Mitsuba ground truth on the baked demo scenes.
+
+For every demo scene and Look, and every bake setting (geometry SS, UV SS, light samples):
+
+1. bake the scene (:func:`relight_tools.bake.bake`, no beauty: the ``direct`` mode needs none);
+2. render the Look with :class:`relight.render.Renderer` in ``direct`` mode: the median time of
+   ``repeats`` full renders after a warm-up (cache cleared before each);
+3. compare with the ground truth: Mitsuba's ``direct`` integrator with the ``relight`` BSDF and the
+   same Look (:func:`relight_tools.reference.render_reference`, direct only), ``ref_spp`` samples
+   per pixel, rendered as two independent halves so that its own noise is measured too.
+
+The error is measured on the *interior* pixels only: every geometry subsample of the pixel and of its
+8 neighbours, in every bake of the scene, lies on the same re-shadable surface. Elsewhere the ``direct`` mode is not the
+whole image (other surfaces, visible emitters) and the two images are not comparable. PSNR uses the
+reference's maximum over those pixels as the peak; mean HDR-FLIP is taken over those pixels with
+every other pixel set to 0 in both images, so that visible emitters do not set FLIP's exposure range.
+
+The error of a setting has two parts that the sweep separates: the Monte Carlo error of N stored
+light samples (the same samples for every pixel: a smooth, structured error), and the aliasing of
+S x S shading subsamples against the pixel-area integral that the reference estimates (dominant
+with tiled normal maps). ``reference noise`` is the PSNR of the reference itself (its MSE is
+mean((R1 - R2)^2) / 4 for the mean of two independent halves): errors close to it are not resolved.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import statistics
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+__all__ = ["Setting", "ScenePoint", "DEFAULT_SETTINGS", "QUICK_SETTINGS", "DEFAULT_REF_SPP", "LOOKS", "interior_mask",
+           "masked_metrics", "run_scene_bench", "add_bench_scenes_command"]
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One bake setting: SS per axis and the light samples in ``relight bake --samples`` syntax."""
+
+    ss_geometry: int
+    ss_uv: int
+    samples: str
+
+    @property
+    def label(self) -> str:
+        return f"{self.ss_geometry}x{self.ss_geometry}/{self.ss_uv}x{self.ss_uv} SS, {self.samples}"
+
+    @property
+    def key(self) -> str:
+        return f"g{self.ss_geometry}_u{self.ss_uv}_" + self.samples.replace(",", "_").replace("=", "-")
+
+
+_SWEEP_ONE_LIGHT = [Setting(1, 1, "16"), Setting(1, 1, "64"), Setting(2, 2, "64"), Setting(2, 4, "64"),
+                    Setting(4, 4, "64"), Setting(4, 4, "256"), Setting(4, 8, "128"), Setting(4, 8, "256")]
+#: The seed's Table 5.2 light split at the tiny size: 6 discs x 32 and the window at 128..1024.
+_SWEEP_BIG = [Setting(1, 1, "32,Window=128"), Setting(2, 2, "32,Window=512"), Setting(2, 4, "32,Window=512"),
+              Setting(4, 4, "32,Window=1024"), Setting(4, 8, "32,Window=1024")]
+DEFAULT_SETTINGS: dict[str, list[Setting]] = {
+    "bathroom-small-tiny": _SWEEP_ONE_LIGHT,
+    "bathroom-big-tiny": _SWEEP_BIG,
+    "curved-tiny": _SWEEP_ONE_LIGHT,
+}
+QUICK_SETTINGS: dict[str, list[Setting]] = {
+    "bathroom-small-tiny": [Setting(1, 1, "16"), Setting(2, 4, "64")],
+    "bathroom-big-tiny": [Setting(1, 1, "16,Window=64")],
+    "curved-tiny": [Setting(1, 1, "16"), Setting(2, 4, "64")],
+}
+#: Reference samples per pixel: enough for the reference's own noise to sit >= 6 dB under the best
+#: setting's error (measured: 4096 spp gives 61 dB on the one-light scenes; Mitsuba's direct
+#: integrator picks one of the big scene's 7 emitters per sample, 16384 spp gave 47.5 dB there
+#: against 47.4 dB of error, so it gets 4x that: +6 dB).
+DEFAULT_REF_SPP = {"bathroom-small-tiny": 4096, "bathroom-big-tiny": 65536, "curved-tiny": 4096}
+#: ``base``: the scene's own materials (its tile normal maps); ``hexagon``: a new tile pattern on
+#: the walls, the demo's first configurator choice (relight_tools.demo.DEMO_LOOKS[0]).
+LOOKS = ("base", "hexagon")
+
+
+@dataclass
+class ScenePoint:
+    """One (scene, Look, setting): time in ms at the scene's size, errors on the interior pixels."""
+
+    scene: str
+    look: str
+    setting: str
+    ss_geometry: int
+    ss_uv: int
+    samples: list[int]
+    width: int
+    height: int
+    median_ms: float
+    times_ms: list[float]
+    pairs: int
+    bundle_bytes: int
+    bake_s: float
+    psnr_db: float
+    mean_flip: float
+    rel_mse: float
+    interior_fraction: float
+    reference_spp: int
+    reference_noise_psnr_db: float
+    #: PSNR with the reference's own noise MSE taken out (E|img - ref|^2 = |img - truth|^2 + var ref);
+    #: inf where the measured error does not exceed the reference noise (not resolved).
+    psnr_corrected_db: float
+    extra: dict = field(default_factory=dict)
+
+
+def interior_mask(bundle, erode: bool = True) -> np.ndarray:
+    """bool [H, W]: pixels whose geometry subsamples all lie on one re-shadable surface and, with
+    ``erode``, whose 8 neighbours do too, on the same surface. S x S subsamples can all miss a sliver
+    of another object inside the pixel that the reference's pixel-area integral sees (measured on
+    bathroom-small-tiny: a 1-pixel strip of wall between the toilet's bowl and tank, where 3 cm of
+    the reference's mean hit position lay on the bowl); erosion drops such silhouette pixels."""
+    m = bundle.manifest
+    W, H = m.resolution
+    s = m.ss_geometry
+    sid = bundle.geometry().surface_id.reshape(H, s, W, s)
+    first = sid[:, 0, :, 0]
+    one = (sid == sid[:, :1, :, :1]).all(axis=(1, 3)) & (first != 0)
+    if not erode:
+        return one
+    pad = np.pad(one, 1)
+    same = np.pad(first, 1)
+    keep = one.copy()
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            win = (slice(1 + dy, 1 + dy + H), slice(1 + dx, 1 + dx + W))
+            keep &= pad[win] & (same[win] == first)
+    return keep
+
+
+def masked_metrics(ref: np.ndarray, img: np.ndarray, mask: np.ndarray) -> tuple[dict, np.ndarray]:
+    """PSNR (peak: the reference's maximum on ``mask``), relative MSE and mean HDR-FLIP of ``img``
+    against ``ref`` (float [H, W, 3]) over the pixels of ``mask`` (bool [H, W]); both images are set
+    to 0 outside it. Returns (metrics, FLIP error map float32 [H, W] with 0 outside the mask)."""
+    import flip_evaluator
+
+    if not mask.any():
+        raise ValueError("no interior pixel to compare")
+    r = np.where(mask[..., None], np.asarray(ref, np.float64), 0.0)
+    t = np.where(mask[..., None], np.asarray(img, np.float64), 0.0)
+    d = (t - r)[mask]
+    mse = float(np.mean(d * d))
+    peak = float(r[mask].max())
+    flip_map, _, _ = flip_evaluator.evaluate(np.ascontiguousarray(np.clip(r, 0, None), np.float32),
+                                             np.ascontiguousarray(np.clip(t, 0, None), np.float32),
+                                             "HDR", applyMagma=False)
+    fm = np.where(mask, np.asarray(flip_map, np.float32).reshape(mask.shape), 0.0).astype(np.float32)
+    out = {"psnr_db": math.inf if mse == 0 else 10.0 * math.log10(peak * peak / mse),
+           "rel_mse": float(np.sum(d * d) / np.sum(r[mask] ** 2)), "mean_flip": float(fm[mask].mean())}
+    return out, fm
+
+
+def _look(name: str, surfaces: tuple[str, ...], maps_dir: Path) -> dict:
+    from .demo import DEMO_LOOKS, WALLS, demo_look
+
+    if name == "base":
+        return {"relightLook": "1.0"}
+    for title, kind, over in DEMO_LOOKS:
+        if kind == name:
+            doc = demo_look(kind, over, maps_dir, scale=2.0)
+            doc["surfaces"] = {k: v for k, v in doc["surfaces"].items() if k in surfaces and k in WALLS}
+            return doc
+    raise ValueError(f"unknown look {name!r}: use one of base, " + ", ".join(k for _, k, _ in DEMO_LOOKS if k))
+
+
+def run_scene_bench(out_dir: str | os.PathLike, scenes: list[str] | None = None,
+                    settings: dict[str, list[Setting]] | None = None, looks: tuple[str, ...] = LOOKS,
+                    ref_spp: int | dict[str, int] | None = None, device: str = "cpu", repeats: int = 3, seed: int = 0,
+                    progress: bool = True) -> dict:
+    """Run the sweep; write scenes.json, scenes.csv, scenes.png and one comparison picture per
+    (scene, Look) into ``out_dir``; the bundles and references go to ``out_dir/scenes_work``."""
+    from relight import open_bundle
+    from relight.imageio import write_exr_rgb
+    from relight.reader import declared_bytes
+    from relight.render import Renderer
+    from relight.render.bench import time_render
+
+    from .bake import BakeOptions, bake, parse_samples
+    from .mapgen import write_maps
+    from .reference import ReferenceOptions, render_reference
+    from .scenes import SCENES
+
+    settings = settings or DEFAULT_SETTINGS
+    scenes = scenes or list(settings)
+    for name in scenes:
+        if name not in SCENES:
+            raise ValueError(f"unknown scene {name!r}: use one of {', '.join(SCENES)}")
+        if name not in settings:
+            raise ValueError(f"no settings for scene {name!r}")
+    spp_of = {n: (ref_spp if isinstance(ref_spp, int) else (ref_spp or {}).get(n, DEFAULT_REF_SPP.get(n, 4096)))
+              for n in scenes}
+    if min(spp_of.values()) < 2 or repeats < 1:
+        raise ValueError("ref_spp must be >= 2 and repeats >= 1")
+    out = Path(out_dir)
+    work = out / "scenes_work"
+    maps_dir = (work / "maps").resolve()
+    write_maps(maps_dir, [k for k in looks if k != "base"], size=256, formats=("png",))
+    t_start = time.perf_counter()
+    total = sum(len(settings[s]) * (1 + len(looks)) + len(looks) for s in scenes)
+    bar = tqdm(total=total, desc="relight bench-scenes", unit="step", disable=not progress)
+    points: list[ScenePoint] = []
+    pictures: list[str] = []
+    for name in scenes:
+        sc = SCENES[name]
+        bundles = []
+        for st in settings[name]:
+            bar.set_postfix_str(f"{name}: bake {st.label}")
+            t0 = time.perf_counter()
+            res = bake(sc.xml, list(sc.surfaces), work / name / st.key,
+                       BakeOptions(ss_geometry=st.ss_geometry, ss_uv=st.ss_uv, samples=parse_samples(st.samples),
+                                   beauty_spp=0, seed=seed, progress=False), overwrite=True)
+            bundles.append((st, res.path, time.perf_counter() - t0))
+            bar.update()
+        mask = np.logical_and.reduce([interior_mask(open_bundle(p)) for _, p, _ in bundles])
+        spp = spp_of[name]
+        for look_name in looks:
+            look = _look(look_name, sc.surfaces, maps_dir)
+            bar.set_postfix_str(f"{name}/{look_name}: Mitsuba reference, {spp} spp")
+            halves = [render_reference(sc.xml, look, ReferenceOptions(spp=spp // 2, direct_only=True,
+                                                                      seed=7919 + k, progress=False),
+                                       surfaces=list(sc.surfaces), look_dir=str(maps_dir)) for k in (0, 1)]
+            ref = (halves[0] + halves[1]) / 2
+            write_exr_rgb(work / name / f"reference_{look_name}.exr", ref.astype(np.float32))
+            noise_mse = float(np.mean(((halves[0] - halves[1]) ** 2)[mask])) / 4
+            peak2 = float(ref[mask].max()) ** 2
+            noise_psnr = 10.0 * math.log10(peak2 / noise_mse) if noise_mse > 0 else math.inf
+            bar.update()
+            images = []
+            for st, path, bake_s in bundles:
+                bar.set_postfix_str(f"{name}/{look_name}: render {st.label}")
+                r = Renderer(path, device, compile=None)
+                img, times = time_render(r, repeats, look, "direct")
+                met, fm = masked_metrics(ref, img, mask)
+                man = r.manifest
+                points.append(ScenePoint(
+                    scene=name, look=look_name, setting=st.label, ss_geometry=st.ss_geometry, ss_uv=st.ss_uv,
+                    samples=[l.num_samples for l in man.lights], width=man.width, height=man.height,
+                    median_ms=statistics.median(times), times_ms=times, pairs=r.stats.pairs,
+                    bundle_bytes=int(sum(declared_bytes(man).values())), bake_s=bake_s, psnr_db=met["psnr_db"],
+                    mean_flip=met["mean_flip"], rel_mse=met["rel_mse"], interior_fraction=float(mask.mean()),
+                    reference_spp=spp, reference_noise_psnr_db=noise_psnr,
+                    psnr_corrected_db=_corrected(met["psnr_db"], peak2, noise_mse)))
+                images.append((st, img, fm))
+                del r
+                bar.update()
+            pic = out / f"scenes_{name}_{look_name}.png"
+            _picture(pic, name, look_name, ref, mask, images, [p for p in points if p.scene == name and p.look == look_name])
+            pictures.append(pic.name)
+    bar.close()
+    result = {"environment": _environment(device), "reference": {"spp": spp_of, "integrator": "Mitsuba direct, "
+              "emitter sampling only, relight BSDF, two independent halves"}, "seconds": time.perf_counter() - t_start,
+              "points": [asdict(p) for p in points], "pictures": pictures}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "scenes.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
+    _write_csv(out / "scenes.csv", points)
+    _plot(out / "scenes.png", points, device)
+    return result
+
+
+def _corrected(psnr_db: float, peak2: float, noise_mse: float) -> float:
+    mse = peak2 / 10.0 ** (psnr_db / 10.0)
+    left = mse - noise_mse
+    return 10.0 * math.log10(peak2 / left) if left > 0 else math.inf
+
+
+def _environment(device: str) -> dict:
+    from relight.render.bench import _cpu_model
+
+    import torch
+
+    env = {"cpu": _cpu_model(), "torch": torch.__version__, "threads": torch.get_num_threads(), "device": device}
+    if device.startswith("cuda"):
+        env["gpu"] = torch.cuda.get_device_name(torch.device(device))
+    return env
+
+
+_CSV_FIELDS = ["scene", "look", "setting", "ss_geometry", "ss_uv", "samples", "width", "height", "median_ms", "pairs",
+               "bundle_bytes", "bake_s", "psnr_db", "mean_flip", "rel_mse", "interior_fraction", "reference_spp",
+               "reference_noise_psnr_db", "psnr_corrected_db"]
+
+
+def _write_csv(path: Path, points: list[ScenePoint]) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=_CSV_FIELDS)
+        w.writeheader()
+        for p in points:
+            d = asdict(p)
+            d["samples"] = "+".join(map(str, p.samples))
+            w.writerow({k: d[k] for k in _CSV_FIELDS})
+
+
+def _plot(path: Path, points: list[ScenePoint], device: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(14, 5))
+    groups = sorted({(p.scene, p.look) for p in points})
+    for ax, key, title in ((axes[0], "mean_flip", "mean HDR-FLIP vs Mitsuba (lower is better)"),
+                           (axes[1], "psnr_db", "PSNR vs Mitsuba, dB (higher is better)")):
+        for g in groups:
+            ps = sorted((p for p in points if (p.scene, p.look) == g), key=lambda p: p.median_ms)
+            line, = ax.plot([p.median_ms for p in ps], [getattr(p, key) for p in ps], "o-", label=f"{g[0]} / {g[1]}")
+            for p in ps:
+                ax.annotate(p.setting.replace(" SS, ", "\n"), (p.median_ms, getattr(p, key)), fontsize=6,
+                            textcoords="offset points", xytext=(3, 3))
+            if key == "psnr_db":
+                ax.axhline(ps[0].reference_noise_psnr_db, color=line.get_color(), ls=":", lw=0.8)
+        ax.set_xscale("log")
+        if key == "mean_flip":
+            ax.set_yscale("log")
+        ax.set_xlabel(f"median render time, ms ({device}, at the scene's size)")
+        ax.set_title(title + ("; dotted: the reference's own noise" if key == "psnr_db" else ""), fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("relight bench-scenes: time against error on the baked demo scenes "
+                 "(labels: geometry/UV SS, light samples)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _picture(path: Path, scene: str, look: str, ref: np.ndarray, mask: np.ndarray, images: list, pts: list) -> None:
+    """Reference | cheapest setting | best setting, and their FLIP maps, for a person to look at."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from relight.imageio import to_srgb8
+
+    lo = min(range(len(pts)), key=lambda i: pts[i].median_ms)
+    hi = max(range(len(pts)), key=lambda i: pts[i].psnr_db)
+    exposure = -math.log2(max(float(np.percentile(ref[mask], 99)), 1e-12))
+    h, w = mask.shape
+    fig, axes = plt.subplots(1, 5, figsize=(5 * 2.6 * w / h, 3.2))
+    panels = [(to_srgb8(np.where(mask[..., None], ref, 0), exposure), f"Mitsuba direct ({pts[0].reference_spp} spp)")]
+    for i, tag in ((lo, "fastest"), (hi, "most accurate")):
+        st, img, _ = images[i]
+        panels.append((to_srgb8(np.where(mask[..., None], img, 0), exposure),
+                       f"relight, {tag}: {st.label}\n{pts[i].median_ms:.0f} ms, {pts[i].psnr_db:.1f} dB"))
+    for i, tag in ((lo, "fastest"), (hi, "most accurate")):
+        panels.append((images[i][2], f"HDR-FLIP, {tag}: mean {pts[i].mean_flip:.4f}"))
+    for ax, (im, title) in zip(axes, panels):
+        if im.ndim == 2:
+            ax.imshow(im, cmap="magma", vmin=0, vmax=1, interpolation="nearest")
+        else:
+            ax.imshow(im, interpolation="nearest")
+        ax.set_title(title, fontsize=7)
+        ax.axis("off")
+    fig.suptitle(f"{scene}, look '{look}': interior pixels (others black)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _cmd_bench_scenes(a: argparse.Namespace) -> int:
+    from relight.render.renderer import _resolve_device
+
+    _resolve_device(a.device)
+    table = QUICK_SETTINGS if a.quick else DEFAULT_SETTINGS
+    scenes = [s.strip() for s in a.scenes.split(",") if s.strip()] if a.scenes else list(table)
+    looks = tuple(s.strip() for s in a.looks.split(",") if s.strip())
+    ref_spp = a.ref_spp or (512 if a.quick else None)
+    result = run_scene_bench(a.output, scenes, table, looks, ref_spp, a.device, a.repeats, progress=not a.quiet)
+    from relight.render.bench import scenes_report
+
+    text = scenes_report(result)
+    Path(a.output, "scenes.txt").write_text(text + "\n")
+    print(text)
+    print(f"wrote {Path(a.output) / 'scenes.json'}, scenes.csv, scenes.txt, scenes.png, " + ", ".join(result["pictures"]))
+    return 0
+
+
+def add_bench_scenes_command(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench-scenes", help="benchmark: renderer time and error against Mitsuba on the baked demo scenes",
+                       description=__doc__.split("\n\n")[0] + " Writes scenes.json/csv/txt/png; "
+                       "`relight bench --scenes DIR/scenes.json` adds them to the bench report.")
+    p.add_argument("--scenes", default=None, help=f"comma-separated demo scenes (default: {', '.join(DEFAULT_SETTINGS)})")
+    p.add_argument("--looks", default=",".join(LOOKS), help="comma-separated looks: base and/or a demo map kind")
+    p.add_argument("--ref-spp", type=int, default=0, help="reference samples per pixel (default per scene: "
+                   + ", ".join(f"{k} {v}" for k, v in DEFAULT_REF_SPP.items()) + "; quick 512)")
+    p.add_argument("--repeats", type=int, default=3, help="timed renders per point")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--quick", action="store_true", help="two settings per scene (a smoke run)")
+    p.add_argument("-o", "--output", default="out/bench", help="output folder")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(fn=_cmd_bench_scenes)
