@@ -33,13 +33,17 @@ def test_bench_smoke(tmp_path: Path) -> None:
     plan = Plan(name="test", device="cpu", compile=False, repeats=2, gt_samples=128, page_size=16,
                 small_size=(16, 20), ss_levels=[1, 2], sample_counts=[16, 32], big_size=(24, 14), big_ss=2,
                 big_cases=[("disc 16", 16, 0), ("all 16+32", 16, 32)],
-                scaling=[("1x1 / 64 samples", 1, 64, [(12, 16), (24, 32), (48, 64)])])
+                scaling=[("1x1 / 64 samples", 1, 64, [(12, 16), (24, 32), (48, 64)])], sharing=[(1, 2)])
     res = run_bench(plan, tmp_path, progress=False)
     for f in ("bench.json", "bench.csv", "bench.png"):
         assert (tmp_path / f).stat().st_size > 0
     data = json.loads((tmp_path / "bench.json").read_text())
     pts = data["points"]
-    assert len(pts) == 3 + 4 + 2
+    assert len(pts) == 3 + 4 + 2 + 2
+    (sh,) = data["sharing"]
+    assert (sh["ss_geometry"], sh["ss_uv"]) == (1, 2) and sh["speedup"] > 0
+    shared = [p for p in pts if p["series"] == "sharing"]
+    assert len(shared) == 2 and shared[0]["pairs"] == shared[1]["pairs"] > 0
     t51 = [p for p in pts if p["series"] == "table 5.1"]
     assert all(p["median_ms"] > 0 and p["psnr_db"] > 20 and p["full_ms_extrapolated"] >= p["median_ms"] for p in t51)
     assert all(10 < p["extra"]["psnr_db_vs_top_ss"] < 200 for p in t51)
@@ -52,7 +56,7 @@ def test_bench_smoke(tmp_path: Path) -> None:
     assert inp is not None and inp.spec().width > 100
     inp.close()
     text = report(res)
-    assert "Table 5.1" in text and "Table 5.2" in text and "< 16.66" in text
+    assert "Table 5.1" in text and "Table 5.2" in text and "< 16.66" in text and "shared geometry work" in text
     inter = data["interactive"]
     assert inter["base colour change (no pair work)"]["recomputed"] == []
     assert inter["one-surface shininess change"]["recomputed"] == ["BackWall"]

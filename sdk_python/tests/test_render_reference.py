@@ -134,6 +134,35 @@ def test_every_map_kind_and_uv_transform_matches_reference(room_split: Path, map
     _compare(img, reference_render(room_split, look))
 
 
+@pytest.mark.parametrize("share,compile_", [(True, False), (False, False), (True, True)])
+def test_shared_geometry_work_matches_reference(room_split: Path, maps: Path, share: bool, compile_: bool) -> None:
+    """ssUV > ssGeometry: the grouped kernel (geometry work once per geometry subsample) and the
+    per-shading-subsample kernel, eager and compiled, all against the float64 reference."""
+    look = _look_all_features(maps)
+    r = Renderer(room_split, compile=compile_, share_geometry=share)
+    assert r.scene.surfaces[0].groups is not None and r._shares(4) == share
+    for lk in (None, look):
+        _compare(r.render(lk), reference_render(room_split, lk))
+    assert r.stats.pairs > r.stats.vis_pairs > 0
+
+
+def test_geometry_groups_partition_the_subsamples() -> None:
+    from relight.render.scene import geometry_groups
+
+    rng = np.random.default_rng(3)
+    gi = np.repeat(rng.permutation(50), 4)[rng.permutation(200)][:170]  # 4 per index, some dropped
+    g = geometry_groups(gi, 4)
+    members = g[g >= 0]
+    assert sorted(members.tolist()) == list(range(gi.size))  # every subsample exactly once
+    assert (g[:, 0] >= 0).all()
+    for row in g:
+        assert len(set(gi[row[row >= 0]].tolist())) == 1  # one geometry subsample per group
+    firsts = g[:, 0]
+    assert (np.diff(firsts) > 0).all()  # groups in order of first appearance
+    with pytest.raises(ValueError, match="more than 2"):
+        geometry_groups(np.zeros(3, np.int64), 2)
+
+
 def test_geometry_supersampled_above_uv_matches_reference(room_curved: Path, maps: Path) -> None:
     look = _look_all_features(maps)
     r = Renderer(room_curved)

@@ -174,9 +174,10 @@ def _look(name: str, surfaces: tuple[str, ...], maps_dir: Path) -> dict:
 def run_scene_bench(out_dir: str | os.PathLike, scenes: list[str] | None = None,
                     settings: dict[str, list[Setting]] | None = None, looks: tuple[str, ...] = LOOKS,
                     ref_spp: int | dict[str, int] | None = None, device: str = "cpu", repeats: int = 3, seed: int = 0,
-                    progress: bool = True) -> dict:
+                    progress: bool = True, compile: bool | None = True) -> dict:
     """Run the sweep; write scenes.json, scenes.csv, scenes.png and one comparison picture per
-    (scene, Look) into ``out_dir``; the bundles and references go to ``out_dir/scenes_work``."""
+    (scene, Look) into ``out_dir``; the bundles and references go to ``out_dir/scenes_work``.
+    ``compile``: the Renderer's (True, as ``relight bench``: the warm-up render compiles)."""
     from relight import open_bundle
     from relight.imageio import write_exr_rgb
     from relight.reader import declared_bytes
@@ -236,7 +237,7 @@ def run_scene_bench(out_dir: str | os.PathLike, scenes: list[str] | None = None,
             images = []
             for st, path, bake_s in bundles:
                 bar.set_postfix_str(f"{name}/{look_name}: render {st.label}")
-                r = Renderer(path, device, compile=None)
+                r = Renderer(path, device, compile=compile)
                 img, times = time_render(r, repeats, look, "direct")
                 met, fm = masked_metrics(ref, img, mask)
                 man = r.manifest
@@ -257,7 +258,7 @@ def run_scene_bench(out_dir: str | os.PathLike, scenes: list[str] | None = None,
     bar.close()
     result = {"environment": _environment(device), "reference": {"spp": spp_of, "integrator": "Mitsuba direct, "
               "emitter sampling only, relight BSDF, two independent halves"}, "seconds": time.perf_counter() - t_start,
-              "points": [asdict(p) for p in points], "pictures": pictures}
+              "points": [asdict(p) for p in points], "pictures": pictures, "compiled": compile}
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenes.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
     _write_csv(out / "scenes.csv", points)
@@ -371,7 +372,8 @@ def _cmd_bench_scenes(a: argparse.Namespace) -> int:
     scenes = [s.strip() for s in a.scenes.split(",") if s.strip()] if a.scenes else list(table)
     looks = tuple(s.strip() for s in a.looks.split(",") if s.strip())
     ref_spp = a.ref_spp or (512 if a.quick else None)
-    result = run_scene_bench(a.output, scenes, table, looks, ref_spp, a.device, a.repeats, progress=not a.quiet)
+    result = run_scene_bench(a.output, scenes, table, looks, ref_spp, a.device, a.repeats, progress=not a.quiet,
+                             compile={"on": True, "off": False}[a.compile])
     from relight.render.bench import scenes_report
 
     text = scenes_report(result)
@@ -392,6 +394,7 @@ def add_bench_scenes_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--repeats", type=int, default=3, help="timed renders per point")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--quick", action="store_true", help="two settings per scene (a smoke run)")
+    p.add_argument("--compile", choices=("on", "off"), default="on", help="torch.compile the kernels")
     p.add_argument("-o", "--output", default="out/bench", help="output folder")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(fn=_cmd_bench_scenes)

@@ -92,6 +92,9 @@ class Plan:
     #: SS levels of Table 5.1 whose times are measured at the seed's full size (808x1080) instead of
     #: extrapolated; their errors are still measured at ``small_size`` like the other rows.
     full_time_ss: list[int] = field(default_factory=list)
+    #: (ssGeometry, ssUV) layouts timed with the geometry work shared and per shading subsample
+    #: (Renderer share_geometry True / False) at ``small_size`` with 64 samples: the ratio of one run.
+    sharing: list[tuple[int, int]] = field(default_factory=lambda: [(2, 4), (2, 8), (1, 4)])
 
 
 def _scaled(full: tuple[int, int], div: int) -> tuple[int, int]:
@@ -169,10 +172,10 @@ def time_render(r: Renderer, repeats: int, look=None, mode: str = "direct") -> t
 
 
 def _measure(series: str, label: str, data, plan: Plan, gt: np.ndarray | None,
-             gt_top: np.ndarray | None = None) -> Point:
+             gt_top: np.ndarray | None = None, share: bool | None = None) -> Point:
     """Time one configuration; errors against ``gt`` (converged at the same SS: the Monte Carlo
     error) and ``gt_top`` (converged at the highest SS of the sweep: sampling plus aliasing)."""
-    r = Renderer(data, plan.device, compile=plan.compile)
+    r = Renderer(data, plan.device, compile=plan.compile, share_geometry=share)
     img, times = time_render(r, plan.repeats)
     st = r.stats
     man = r.manifest
@@ -259,7 +262,7 @@ def run_bench(plan: Plan, out_dir: str | os.PathLike, progress: bool = True) -> 
     points: list[Point] = []
     fits: dict[str, dict] = {}
     n_steps = (len(plan.ss_levels) * len(plan.sample_counts) + len(plan.big_cases)
-               + sum(len(s[3]) for s in plan.scaling) + 1)
+               + sum(len(s[3]) for s in plan.scaling) + 2 * len(plan.sharing) + 1)
     bar = tqdm(total=n_steps, desc=f"relight bench ({plan.name})", unit="point", disable=not progress)
 
     # scaling series first: its fits extrapolate the tables
@@ -352,9 +355,27 @@ def run_bench(plan: Plan, out_dir: str | os.PathLike, progress: bool = True) -> 
         inter[what] = {"median_ms": statistics.median(ts), "recomputed": r.stats.recomputed}
     del data, r
     bar.update()
+
+    # shared geometry work (ssUV > ssGeometry): the same bundle both ways, ratio from this run
+    sharing = []
+    for sg, su in plan.sharing:
+        data = room_scene(plan.small_size[0], plan.small_size[1], sg, 64, 0, seed=0, page_size=plan.page_size,
+                          device=plan.device, ss_uv=su)
+        pair = {}
+        for share in (False, True):
+            bar.set_postfix_str(f"sharing {sg}/{su} {'shared' if share else 'per subsample'}")
+            p = _measure("sharing", f"{sg}x{sg}/{su}x{su} {'shared' if share else 'per subsample'}", data, plan, None,
+                         share=share)
+            points.append(p)
+            pair[share] = p
+            bar.update()
+        sharing.append({"ss_geometry": sg, "ss_uv": su, "per_subsample_ms": pair[False].median_ms,
+                        "shared_ms": pair[True].median_ms, "speedup": pair[False].median_ms / pair[True].median_ms})
+        del data
     bar.close()
 
     result = {"plan": asdict(plan), "environment": _environment(plan), "fits": fits, "interactive": inter,
+              "sharing": sharing,
               "points": [asdict(p) for p in points], "seconds": time.perf_counter() - t_start,
               "ground_truth": (f"make_room scene with {plan.gt_samples} samples per light, seed {GT_SEED}, exact "
                                "visibility, same shading model: the converged estimator of the same model "
@@ -474,6 +495,13 @@ def report(result: dict) -> str:
                          f"{_fmt(p['extra'].get('psnr_db_vs_top_ss'), '.2f'):>9}"
                          f"{_fmt(None if p['peak_bytes'] is None else p['peak_bytes'] / 2**20, '.0f'):>9}"
                          f"{p['device_bytes'] / 2**20:>8.1f}{p['bundle_bytes'] / 2**20:>10.1f}")
+    if result.get("sharing"):
+        lines.append("")
+        lines.append("shared geometry work (ssUV > ssGeometry; 64 samples, at the small bench size): "
+                     "per shading subsample vs shared, same bundle, this run")
+        for s in result["sharing"]:
+            lines.append(f"  {s['ss_geometry']}x{s['ss_geometry']}/{s['ss_uv']}x{s['ss_uv']}: "
+                         f"{s['per_subsample_ms']:.1f} ms -> {s['shared_ms']:.1f} ms ({s['speedup']:.2f}x)")
     inter = result["interactive"]
     lines.append("")
     lines.append(f"interactive re-renders ({inter['size'][0]}x{inter['size'][1]}, {inter['ss']}x{inter['ss']}, "

@@ -106,18 +106,21 @@ def cabinet_visibility(P: np.ndarray, N: np.ndarray, covered: np.ndarray, camera
 
 
 def room_scene(width: int, height: int, ss: int, disc_samples: int, window_samples: int, seed: int = 0,
-               page_size: int = 64, device: str | torch.device = "cpu", progress: bool = False) -> BundleData:
-    """The flat synthetic room at W x H pixels, ss x ss supersampling (geometry = UV), with the disc
+               page_size: int = 64, device: str | torch.device = "cpu", progress: bool = False,
+               ss_uv: int | None = None) -> BundleData:
+    """The flat synthetic room at W x H pixels, ss x ss supersampling (geometry; UV too unless
+    ``ss_uv`` is given, which must divide or be a multiple of ``ss``), with the disc
     light (``disc_samples``, 0 = none) and the window (``window_samples``, 0 = none). Direct mode
     only (no beauty, no base look): the walls keep their default tile normal map."""
     if disc_samples < 0 or window_samples < 0 or disc_samples + window_samples == 0:
         raise ValueError("need at least one light with samples >= 1")
     dev = torch.device(device)
-    key = (width, height, ss, page_size)
+    su = ss if ss_uv is None else int(ss_uv)
+    key = (width, height, ss, su, page_size)
     if _BASE.get("key") != key:  # the G-buffers do not depend on the samples: keep the last ones
         _BASE.clear()
         _BASE["key"] = key
-        _BASE["data"] = make_room(width=width, height=height, ss_geometry=ss, ss_uv=ss, samples=1,
+        _BASE["data"] = make_room(width=width, height=height, ss_geometry=ss, ss_uv=su, samples=1,
                                   page_size=page_size, rect_light=True, seed=0, with_beauty=False)
     base = _BASE["data"]
     lights = room_lights(disc_samples, window_samples, seed)

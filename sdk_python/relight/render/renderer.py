@@ -7,7 +7,10 @@ Work is organised per surface, because a Look changes surfaces independently:
    stored samples, resolved to pixels (summed per pixel). They depend on the geometry, the
    visibility pages, the perturbed normal (map, height scale, UV transform) and the shininess only.
    Occluded pages skip the light entirely, lit pages skip the pool (§15.7). Memory is bounded:
-   subsamples in tiles, (subsample x sample) work in chunks of ``chunk_pairs``.
+   subsamples in tiles, (subsample x sample) work in chunks of ``chunk_pairs``. Where ssUV >
+   ssGeometry, the shading subsamples of one geometry subsample share its position, visibility and
+   half vector, and that part is computed once for all of them
+   (:func:`relight.render.shading.pair_sums_grouped`).
 2. **Combination** (cheap, per pixel): material (base colour, reflectivity, R0) and the light
    multipliers turn the sums into radiance (:func:`relight.render.shading.combine_weights`).
 
@@ -41,7 +44,7 @@ from relight.reader import Bundle
 from relight.validate import validate as validate_bundle
 
 from .scene import MemoryBundle, Scene, SurfaceData, as_bundle, load_scene
-from .shading import combine_weights, pair_sums, perturb_normals
+from .shading import combine_weights, pair_sums, pair_sums_grouped, perturb_normals
 
 __all__ = ["Renderer", "RenderStats", "SUPPORTED_FEATURES", "RUNTIME_NAME", "LookLike", "Mode"]
 
@@ -69,6 +72,11 @@ AUTO_COMPILE_PAIRS = 2e8
 #: A compiled kernel specialises on sizes 0 and 1; padding chunks to multiples of this avoids
 #: recompilation for tiny subsets (padding rows are dropped, padding samples never contribute).
 COMPILE_PAD = 8
+#: share_geometry=None shares the geometry work of a compiled render only up to this many shading
+#: subsamples per geometry subsample. Measured on this 2-core Xeon (make_room 101x135, 64 samples,
+#: one run each): eager 2.3x faster at R = 4 (ss 2/4); compiled 1.23x at R = 4, 1.09x at R = 16
+#: (ss 2/8) and 0.91x at R = 16 (ss 1/4): the unrolled members of a large group do not fuse well.
+SHARE_COMPILED_MAX_R = 4
 #: Shading-key entries cached per surface (an entry is [lights, pixels of the surface, 4] float32).
 CACHE_ENTRIES = 3
 
@@ -143,6 +151,11 @@ class Renderer:
         validate: run the bundle validator (relight.validate) on bundles read from disk and refuse
             any with an error: a runtime is a reader and must refuse every invalid bundle, not only
             the defects it would trip over (costs about one more read of the bundle).
+        share_geometry: where ssUV > ssGeometry, evaluate the geometry-only part of the pair work
+            once per geometry subsample for all its R shading subsamples
+            (:func:`relight.render.shading.pair_sums_grouped`); False: per shading subsample, as
+            with equal rates (the same sums up to float32 rounding); None: share with the eager
+            kernel, and with the compiled one where R <= SHARE_COMPILED_MAX_R.
 
     Raises RelightError with the rule code for bundles it cannot render (RB-FEA-002 and the
     reader's codes) and for bad Looks (RB-LOOK-001..004).
@@ -150,7 +163,8 @@ class Renderer:
 
     def __init__(self, bundle: Bundle | MemoryBundle | BundleData | str | os.PathLike, device: str | torch.device = "cpu",
                  *, compile: bool | None = None, chunk_pairs: int | None = None, sample_chunk: int | None = None,
-                 tile_subsamples: int | None = None, cache_entries: int = CACHE_ENTRIES, validate: bool = True) -> None:
+                 tile_subsamples: int | None = None, cache_entries: int = CACHE_ENTRIES, validate: bool = True,
+                 share_geometry: bool | None = None) -> None:
         self.device = _resolve_device(device)
         t0 = time.perf_counter()
         self.bundle = as_bundle(bundle)
@@ -176,6 +190,8 @@ class Renderer:
         self.cache_entries = max(1, int(cache_entries))
         self.use_compile = bool(compile) if compile is not None else self.scene.pairs_per_render() >= AUTO_COMPILE_PAIRS
         self._compiled = None
+        self._compiled_grouped = None
+        self.share_geometry = share_geometry
         self._cache: dict[str, OrderedDict] = {s.name: OrderedDict() for s in self.scene.surfaces}
         self._textures: OrderedDict = OrderedDict()
         self._base_direct: torch.Tensor | None = None
@@ -373,10 +389,24 @@ class Renderer:
             self._compiled = torch.compile(pair_sums, dynamic=True)
         return self._compiled
 
+    def _shares(self, R: int) -> bool:
+        if self.share_geometry is not None:
+            return bool(self.share_geometry)
+        return not self.use_compile or R <= SHARE_COMPILED_MAX_R
+
+    def _kernel_grouped(self):
+        if not self.use_compile:
+            return pair_sums_grouped
+        if self._compiled_grouped is None:
+            self._compiled_grouped = torch.compile(pair_sums_grouped, dynamic=True)
+        return self._compiled_grouped
+
     def _compute_surface_sums(self, sd: SurfaceData, sl: SurfaceLook, tex: torch.Tensor | None,
                               stats: RenderStats) -> torch.Tensor:
         """[L, pixels of sd, 4] float32: per pixel, the sums of :func:`pair_sums` over the pixel's
         covered subsamples of this surface (not yet divided by S^2)."""
+        if sd.groups is not None and self._shares(int(sd.groups.shape[1])):
+            return self._compute_grouped_sums(sd, sl, tex, stats)
         sc = self.scene
         man = self.manifest
         dev = self.device
@@ -436,6 +466,130 @@ class Renderer:
                     else:
                         acc[li].index_add_(0, sl_idx, sums)
         return acc
+
+    def _compute_grouped_sums(self, sd: SurfaceData, sl: SurfaceLook, tex: torch.Tensor | None,
+                              stats: RenderStats) -> torch.Tensor:
+        """:meth:`_compute_surface_sums` for ssUV > ssGeometry: tiles of whole groups (a geometry
+        subsample and its R shading subsamples on this surface, ``sd.groups``), the geometry part
+        of the pair work once per group (:func:`pair_sums_grouped`)."""
+        sc = self.scene
+        dev = self.device
+        P = self.manifest.page_size
+        L = len(sc.lights)
+        groups = sd.groups
+        R = int(groups.shape[1])
+        acc = torch.zeros(L, sd.pix.shape[0], 4, dtype=torch.float32, device=dev)
+        shin = torch.tensor(float(sl.material.shininess), dtype=torch.float32, device=dev)
+        centers = [torch.tensor(l.center, dtype=torch.float64, device=dev) for l in sc.lights]
+        normals = [torch.tensor(l.normal, dtype=torch.float64, device=dev) for l in sc.lights]
+        Tg = max(1, self.tile_subsamples // R)
+        for g0 in range(0, int(groups.shape[0]), Tg):
+            gm = groups[g0:g0 + Tg]
+            g = int(gm.shape[0])
+            present = gm >= 0
+            idx = torch.where(present, gm, gm[:, :1])  # absent members point at member 0 (masked below)
+            first = gm[:, 0]
+            x, Nh, Tp = sd.x[first], sd.Nh[first], sd.Tp[first]
+            page, in_page = sd.page[first], sd.in_page[first]
+            xx = (x * x).sum(-1, keepdim=True)
+            wo = -x * torch.rsqrt(xx)
+            geo = torch.cat([Nh, wo, xx], dim=1)  # GEO_COLUMNS
+            if tex is not None:
+                n = perturb_normals(tex, sd.uv[idx.reshape(-1)], Nh.repeat_interleave(R, 0), Tp.repeat_interleave(R, 0),
+                                    sl.uv_scale, sl.uv_rotation_deg, sl.uv_offset).reshape(g, R, 3)
+            else:
+                n = Nh[:, None, :].expand(g, R, 3)
+            nwo = (n * wo[:, None, :]).sum(-1, keepdim=True)
+            pos = nwo > 0
+            inv_nwo = torch.where(pos, 1.0 / torch.where(pos, nwo, torch.ones_like(nwo)), torch.zeros_like(nwo))
+            mem = torch.cat([n, nwo, inv_nwo], dim=2) * present[:, :, None]  # MEMBER_COLUMNS; absent: 0
+            slots = sd.slot[idx]
+            n_members = int(present.sum())
+            x64 = x.to(torch.float64)
+            for li, (light, c_l, n_l) in enumerate(zip(sc.lights, centers, normals)):
+                cls = light.page_class[page]
+                is_lit = cls == PAGE_LIT
+                is_mixed = cls == PAGE_MIXED
+                n_lit, n_mixed = int(is_lit.sum()), int(is_mixed.sum())
+                if n_lit + n_mixed == 0:
+                    stats.skipped_subsample_lights += n_members
+                    continue  # every page occluded for this light: no light work (§15.7)
+                stats.skipped_subsample_lights += int(present[~(is_lit | is_mixed)].sum())
+                xp64 = x64 - c_l  # light-centred, float64 then rounded (§15.1)
+                xl_all = torch.cat([xp64, (xp64 @ n_l)[:, None]], dim=1).to(torch.float32)  # LIGHT_COLUMNS
+                for count, mask, with_vis in ((n_lit, is_lit, False), (n_mixed, is_mixed, True)):
+                    if count == 0:
+                        continue
+                    if count == g:
+                        xl, ge, me, sl_idx, pg, ip, pr = xl_all, geo, mem, slots, page, in_page, present
+                    else:
+                        sel = torch.nonzero(mask).squeeze(1)
+                        xl, ge, me, sl_idx = xl_all[sel], geo[sel], mem[sel], slots[sel]
+                        pg, ip, pr = page[sel], in_page[sel], present[sel]
+                    words = None
+                    if with_vis:  # mixed pages: the pool words (bundle.md §9.3 addressing)
+                        words = light.pool[light.page_index[pg.long()] * (P * P) + ip.long()]
+                    sums = self._grouped_light_sums(xl, ge, me, light.samples, shin, words, int(pr.sum()), stats)
+                    acc[li].index_add_(0, sl_idx.reshape(-1), sums.reshape(-1, 4))
+        return acc
+
+    def _grouped_light_sums(self, xl: torch.Tensor, geo: torch.Tensor, mem: torch.Tensor, samples: torch.Tensor,
+                            shin: torch.Tensor, words: torch.Tensor | None, members: int,
+                            stats: RenderStats) -> torch.Tensor:
+        """[g, R, 4] sums over all samples of one light for g groups; chunks of at most chunk_pairs
+        (member, sample) pairs. ``members``: present members (for the pair counts)."""
+        g, R = int(mem.shape[0]), int(mem.shape[1])
+        n = int(samples.shape[1])
+        ks = min(n, self.sample_chunk, self.chunk_pairs)
+        gc = max(1, self.chunk_pairs // (ks * R))
+        out = torch.zeros(g, R, 4, dtype=torch.float32, device=mem.device)
+        kernel = self._kernel_grouped()
+        for k0 in range(0, n, ks):
+            k1 = min(n, k0 + ks)
+            smp = samples[:, k0:k1]
+            kk = torch.arange(k0, k1, device=mem.device, dtype=torch.int32) if words is not None else None
+            for m0 in range(0, g, gc):
+                m1 = min(g, m0 + gc)
+                w = None if words is None else words[m0:m1]
+                out[m0:m1] += self._call_grouped(kernel, xl[m0:m1], geo[m0:m1], mem[m0:m1], smp, shin, w, kk)
+                stats.max_chunk_pairs = max(stats.max_chunk_pairs, (m1 - m0) * R * (k1 - k0))
+        stats.pairs += members * n
+        if words is not None:
+            stats.vis_pairs += members * n
+        return out
+
+    def _call_grouped(self, kernel, xl: torch.Tensor, geo: torch.Tensor, mem: torch.Tensor, smp: torch.Tensor,
+                      shin: torch.Tensor, words: torch.Tensor | None, bits: torch.Tensor | None) -> torch.Tensor:
+        if kernel is pair_sums_grouped:
+            return pair_sums_grouped(xl, geo, mem, smp, shin, words, bits)
+        g, k = int(geo.shape[0]), int(smp.shape[1])
+        pm, pk = -g % COMPILE_PAD, -k % COMPILE_PAD
+        if pm:
+            xl = torch.cat([xl, xl[:1].expand(pm, -1)], dim=0)
+            geo = torch.cat([geo, geo[:1].expand(pm, -1)], dim=0)
+            mem = torch.cat([mem, mem[:1].expand(pm, -1, -1)], dim=0)
+        if pk:
+            pad = smp[:, :1].expand(-1, pk).clone()
+            pad[4] = math.inf  # cos_l < 0: never contributes
+            smp = torch.cat([smp, pad], dim=1)
+        if words is not None:
+            if pm:
+                words = torch.cat([words, words[:1].expand(pm, -1)], dim=0)
+            if words.shape[1] < 2:
+                words = torch.cat([words, torch.zeros_like(words)], dim=1)
+        if bits is not None and pk:
+            bits = torch.cat([bits, bits[:1].expand(pk)])
+        for t, dim in ((xl, 1), (geo, 1), (mem, 1), (mem, 2), (smp, 0)):
+            torch._dynamo.mark_static(t, dim)
+        try:
+            out = kernel(xl, geo, mem, smp, shin, words, bits)
+        except Exception as e:  # compilation needs a C++ compiler (CPU) or triton (CUDA)
+            warnings.warn(f"torch.compile failed ({type(e).__name__}: {e}); using the eager kernel", RuntimeWarning)
+            self.use_compile = False
+            self.stats.compiled = False
+            return pair_sums_grouped(xl[:g], geo[:g], mem[:g], smp[:, :k], shin, None if words is None else words[:g],
+                                     None if bits is None else bits[:k])
+        return out[:g]
 
     def _light_sums(self, xl: torch.Tensor, sub: torch.Tensor, samples: torch.Tensor, shin: torch.Tensor,
                     words: torch.Tensor | None, stats: RenderStats) -> torch.Tensor:

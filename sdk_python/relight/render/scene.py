@@ -51,7 +51,10 @@ class SurfaceData:
     [n, 3] camera-relative position, unit normal N^ and Gram-Schmidt tangent T' (§3) of the
     geometry subsample it uses; ``uv``: float32 [n, 2] of its UV subsample; ``page``: int32 [n]
     flat page index py * pages_x + px; ``in_page``: int32 [n] (y - py P) * P + (x - px P);
-    ``slot``: int64 [n] index into ``pix``; ``pix``: int64 [n_pixels] flat pixel index py * W + px."""
+    ``slot``: int64 [n] index into ``pix``; ``pix``: int64 [n_pixels] flat pixel index py * W + px;
+    ``groups``: where ssUV > ssGeometry, int64 [G, R] with R = (ssUV / ssGeometry)^2: per geometry
+    subsample (in order of first appearance), the indices into the arrays above of its R shading
+    subsamples on this surface, -1 where one is absent (column 0 is always present); else None."""
 
     name: str
     surface_id: int
@@ -64,13 +67,15 @@ class SurfaceData:
     in_page: torch.Tensor
     slot: torch.Tensor
     pix: torch.Tensor
+    groups: torch.Tensor | None = None
 
     @property
     def count(self) -> int:
         return int(self.subs.shape[0])
 
     def tensors(self) -> list[torch.Tensor]:
-        return [self.subs, self.x, self.Nh, self.Tp, self.uv, self.page, self.in_page, self.slot, self.pix]
+        ts = [self.subs, self.x, self.Nh, self.Tp, self.uv, self.page, self.in_page, self.slot, self.pix]
+        return ts if self.groups is None else ts + [self.groups]
 
 
 @dataclass
@@ -250,6 +255,26 @@ def _subsample_lists(gid: np.ndarray, uid: np.ndarray, W: int, H: int, sg: int, 
     return {sid: (np.concatenate(v) if v else np.zeros(0, np.int64)) for sid, v in out.items()}
 
 
+def geometry_groups(gi: np.ndarray, R: int) -> np.ndarray:
+    """int64 [G, R]: for each distinct geometry index of ``gi`` (int64 [n], in order of first
+    appearance) the positions in ``gi`` where it occurs (at most R), padded with -1."""
+    if gi.size == 0:
+        return np.zeros((0, R), np.int64)
+    _, first, inv = np.unique(gi, return_index=True, return_inverse=True)
+    rank = np.empty(first.size, np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(first.size)
+    grp = rank[inv.ravel()]
+    order = np.argsort(grp, kind="stable")
+    counts = np.bincount(grp, minlength=first.size)
+    if counts.max() > R:
+        raise ValueError(f"a geometry subsample has {counts.max()} shading subsamples, more than {R}")
+    within = np.empty(gi.size, np.int64)
+    within[order] = np.arange(gi.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    out = np.full((first.size, R), -1, np.int64)
+    out[grp, within] = np.arange(gi.size)
+    return out
+
+
 def load_scene(bundle: Bundle | MemoryBundle, device: torch.device, tile_pixels: int | None = None) -> Scene:
     """Read every part a render needs and move it to ``device`` (float32 / int tensors).
 
@@ -326,7 +351,8 @@ def load_scene(bundle: Bundle | MemoryBundle, device: torch.device, tile_pixels:
         surfaces.append(SurfaceData(
             s.name, s.surface_id, subs=dev(sub, torch.int64), x=dev(Pg[gi], torch.float32), Nh=Nh, Tp=Tp,
             uv=dev(UVu[ui], torch.float32), page=dev((gy // P) * pages_x + gx // P, torch.int32),
-            in_page=dev((gy % P) * P + gx % P, torch.int32), slot=dev(slot, torch.int64), pix=dev(pix[new], torch.int64)))
+            in_page=dev((gy % P) * P + gx % P, torch.int32), slot=dev(slot, torch.int64), pix=dev(pix[new], torch.int64),
+            groups=dev(geometry_groups(gi, (su // sg) ** 2), torch.int64) if su > sg else None))
     beauty = bundle.beauty()
     bt = None if beauty is None else dev(np.asarray(beauty, np.float32).reshape(-1, 3), torch.float32)
     return Scene(man, device, S, lights, surfaces, bt)

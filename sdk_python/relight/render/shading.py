@@ -36,6 +36,9 @@ __all__ = [
     "SAMPLE_ROWS",
     "DIST_GUARD_REL",
     "pair_sums",
+    "pair_sums_grouped",
+    "GEO_COLUMNS",
+    "MEMBER_COLUMNS",
     "combine_weights",
     "tangent_frame",
     "sample_bilinear_repeat",
@@ -140,6 +143,85 @@ def pair_sums(xl: torch.Tensor, sub: torch.Tensor, smp: torch.Tensor, shininess:
     zero = torch.zeros((), dtype=ws.dtype, device=ws.device)
     return torch.stack([torch.where(ok, ws, zero).sum(1), torch.where(ok, ws * phi, zero).sum(1),
                         torch.where(ok, wd, zero).sum(1), torch.where(ok, wd * (1.0 - phi), zero).sum(1)], dim=1)
+
+
+#: Columns of the per-geometry-subsample input of :func:`pair_sums_grouped` (float32 [g, 7]).
+GEO_COLUMNS = (
+    "Nx", "Ny", "Nz",  # stored unit normal N^
+    "wox", "woy", "woz",  # w_o = normalize(-x)
+    "xx",  # |x|^2 (distance guard)
+)
+#: Columns of the per-member input of :func:`pair_sums_grouped` (float32 [g, R, 5]); a member is one
+#: shading subsample of the geometry subsample; an absent member has all five columns 0.
+MEMBER_COLUMNS = ("nx", "ny", "nz", "nwo", "inv_nwo")
+
+
+def pair_sums_grouped(xl: torch.Tensor, geo: torch.Tensor, mem: torch.Tensor, smp: torch.Tensor,
+                      shininess: torch.Tensor, words: torch.Tensor | None = None,
+                      bits: torch.Tensor | None = None) -> torch.Tensor:
+    """:func:`pair_sums` for geometry subsamples that each carry R shading subsamples (ssUV > ssGeometry).
+
+    The members of a group share the position, N^, w_o and the visibility, so everything that
+    depends only on them is computed once per (geometry subsample, sample): d, dist, the guard, V,
+    N^.w_i, cos_l / dist^2, the half vector h = w_i + w_o and with it h.w_i and Schlick's phi. Per
+    (member, sample) remain cos_i = n.w_i, n.h, (n.h)^s and G'.
+
+    Args:
+        xl: float32 [g, 4], :data:`LIGHT_COLUMNS`.
+        geo: float32 [g, 7], :data:`GEO_COLUMNS`.
+        mem: float32 [g, R, 5], :data:`MEMBER_COLUMNS` (absent members: zeros, so cos_i = 0 and
+            they contribute nothing).
+        smp, shininess, words, bits: as for :func:`pair_sums`.
+
+    Returns:
+        float32 [g, R, 4]: (A1, A2, B1, B3) per member.
+
+    Rounding differs from :func:`pair_sums` only in cos_i = n.(d / dist) instead of (n.d) / dist
+    (one float32 rounding of each product).
+    """
+    xpx, xpy, xpz = xl[:, 0:1], xl[:, 1:2], xl[:, 2:3]
+    dx = smp[0:1] - xpx
+    dy = smp[1:2] - xpy
+    dz = smp[2:3] - xpz
+    dist2 = dx * dx + dy * dy + dz * dz
+    g = geo[:, 0:1] * dx + geo[:, 1:2] * dy + geo[:, 2:3] * dz  # N^ . d
+    b = xl[:, 3:4] - smp[4:5]  # dist cos_l
+    guard2 = (DIST_GUARD_REL * DIST_GUARD_REL) * torch.maximum(geo[:, 6:7], smp[3:4])
+    ok_g = (g > 0) & (b > 0) & (dist2 > 0) & (dist2 >= guard2)
+    if words is not None and bits is not None:
+        w = words[:, (bits >> 5).long()]
+        ok_g = ok_g & (((w >> (bits & 31)) & 1) != 0)
+    inv = torch.rsqrt(dist2)
+    wix, wiy, wiz = dx * inv, dy * inv, dz * inv
+    hx = wix + geo[:, 3:4]
+    hy = wiy + geo[:, 4:5]
+    hz = wiz + geo[:, 5:6]
+    hh = hx * hx + hy * hy + hz * hz
+    ok_g = ok_g & (hh > 0)
+    t = torch.rsqrt(hh)
+    hw = 0.5 * hh * t
+    om = 1.0 - hw
+    om2 = om * om
+    phi = om2 * om2 * om
+    w_l = (b * inv) * (inv * inv)
+    zero = torch.zeros((), dtype=w_l.dtype, device=w_l.device)
+    out = []
+    # One pass per member over the shared [g, k] terms: R is a static size, so torch.compile fuses
+    # the members into one loop that computes the shared part once per pair (a broadcast over an R
+    # axis is fused member-major instead, recomputing it).
+    for r in range(int(mem.shape[1])):
+        m = mem[:, r]
+        cos_i = m[:, 0:1] * wix + m[:, 1:2] * wiy + m[:, 2:3] * wiz
+        ok = ok_g & (cos_i > 0)
+        nh = torch.clamp((cos_i + m[:, 3:4]) * t, max=1.0)
+        d_pow = torch.where(nh > 0, torch.exp(shininess * torch.log(nh)), 0.0)
+        inv_nwo = m[:, 4:5]
+        g_st = torch.minimum(0.25 * inv_nwo, nh * t * torch.clamp(cos_i * inv_nwo, max=1.0))
+        ws = (d_pow * g_st) * w_l
+        wd = cos_i * w_l
+        out.append(torch.stack([torch.where(ok, ws, zero).sum(1), torch.where(ok, ws * phi, zero).sum(1),
+                                torch.where(ok, wd, zero).sum(1), torch.where(ok, wd * (1.0 - phi), zero).sum(1)], dim=1))
+    return torch.stack(out, dim=1)
 
 
 def combine_weights(reflectivity: float, r0: float, shininess: float) -> tuple[float, float, float, float]:
