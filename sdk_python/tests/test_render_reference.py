@@ -140,7 +140,7 @@ def test_shared_geometry_work_matches_reference(room_split: Path, maps: Path, sh
     per-shading-subsample kernel, eager and compiled, all against the float64 reference."""
     look = _look_all_features(maps)
     r = Renderer(room_split, compile=compile_, share_geometry=share)
-    assert r.scene.surfaces[0].groups is not None and r._shares(4) == share
+    assert r.scene.surfaces[0].groups is not None and r._shares() == share
     for lk in (None, look):
         _compare(r.render(lk), reference_render(room_split, lk))
     assert r.stats.pairs > r.stats.vis_pairs > 0

@@ -311,7 +311,7 @@ def _plot(path: Path, points: list[ScenePoint], device: str) -> None:
         for g in groups:
             ps = sorted((p for p in points if (p.scene, p.look) == g), key=lambda p: p.median_ms)
             line, = ax.plot([p.median_ms for p in ps], [getattr(p, key) for p in ps], "o-", label=f"{g[0]} / {g[1]}")
-            for p in ps:
+            for p in ps if g[1] == "base" else []:  # one label set per scene keeps the plot legible
                 ax.annotate(p.setting.replace(" SS, ", "\n"), (p.median_ms, getattr(p, key)), fontsize=6,
                             textcoords="offset points", xytext=(3, 3))
             if key == "psnr_db":
@@ -343,17 +343,23 @@ def _picture(path: Path, scene: str, look: str, ref: np.ndarray, mask: np.ndarra
     hi = max(range(len(pts)), key=lambda i: pts[i].psnr_db)
     exposure = -math.log2(max(float(np.percentile(ref[mask], 99)), 1e-12))
     h, w = mask.shape
-    fig, axes = plt.subplots(1, 5, figsize=(5 * 2.6 * w / h, 3.2))
     panels = [(to_srgb8(np.where(mask[..., None], ref, 0), exposure), f"Mitsuba direct ({pts[0].reference_spp} spp)")]
     for i, tag in ((lo, "fastest"), (hi, "most accurate")):
         st, img, _ = images[i]
         panels.append((to_srgb8(np.where(mask[..., None], img, 0), exposure),
                        f"relight, {tag}: {st.label}\n{pts[i].median_ms:.0f} ms, {pts[i].psnr_db:.1f} dB"))
-    for i, tag in ((lo, "fastest"), (hi, "most accurate")):
-        panels.append((images[i][2], f"HDR-FLIP, {tag}: mean {pts[i].mean_flip:.4f}"))
-    for ax, (im, title) in zip(axes, panels):
+    flips = [(images[i][2], f"HDR-FLIP, {tag}: mean {pts[i].mean_flip:.4f}") for i, tag in ((lo, "fastest"),
+                                                                                          (hi, "most accurate"))]
+    if w > h:  # wide images: two rows of three, the mask first in the second
+        panels += [(mask.astype(np.float32), "interior pixels (compared)")] + flips
+        fig, axes = plt.subplots(2, 3, figsize=(3 * 3.2 * w / h, 2 * 3.4))
+    else:
+        panels += flips
+        fig, axes = plt.subplots(1, 5, figsize=(5 * 2.6 * w / h, 3.2))
+    for ax, (im, title) in zip(np.ravel(axes), panels):
         if im.ndim == 2:
-            ax.imshow(im, cmap="magma", vmin=0, vmax=1, interpolation="nearest")
+            ax.imshow(im, cmap="gray" if title.startswith("interior") else "magma", vmin=0, vmax=1,
+                      interpolation="nearest")
         else:
             ax.imshow(im, interpolation="nearest")
         ax.set_title(title, fontsize=7)

@@ -72,11 +72,12 @@ AUTO_COMPILE_PAIRS = 2e8
 #: A compiled kernel specialises on sizes 0 and 1; padding chunks to multiples of this avoids
 #: recompilation for tiny subsets (padding rows are dropped, padding samples never contribute).
 COMPILE_PAD = 8
-#: share_geometry=None shares the geometry work of a compiled render only up to this many shading
-#: subsamples per geometry subsample. Measured on this 2-core Xeon (make_room 101x135, 64 samples,
-#: one run each): eager 2.3x faster at R = 4 (ss 2/4); compiled 1.23x at R = 4, 1.09x at R = 16
-#: (ss 2/8) and 0.91x at R = 16 (ss 1/4): the unrolled members of a large group do not fuse well.
-SHARE_COMPILED_MAX_R = 4
+#: share_geometry=None shares the geometry work only with the eager kernel. Measured on this 2-core
+#: Xeon, ssGeometry 2 / ssUV 4, 64 samples, make_room 101x135: eager 2.3x faster shared; compiled,
+#: two runs disagreed (1.23x in one, 0.85x in `relight bench`'s same-run comparison; 2/8: 1.09x and
+#: 0.90x; 1/4: 0.91x and 1.09x): the fused per-subsample kernel already keeps every temporary in
+#: registers, and the unrolled members of a group add register pressure. `relight bench` reports
+#: the ratio per run ("shared geometry work"); on CUDA it is unmeasured.
 #: Shading-key entries cached per surface (an entry is [lights, pixels of the surface, 4] float32).
 CACHE_ENTRIES = 3
 
@@ -155,7 +156,7 @@ class Renderer:
             once per geometry subsample for all its R shading subsamples
             (:func:`relight.render.shading.pair_sums_grouped`); False: per shading subsample, as
             with equal rates (the same sums up to float32 rounding); None: share with the eager
-            kernel, and with the compiled one where R <= SHARE_COMPILED_MAX_R.
+            kernel only (see the comment on share_geometry=None at the top of this module).
 
     Raises RelightError with the rule code for bundles it cannot render (RB-FEA-002 and the
     reader's codes) and for bad Looks (RB-LOOK-001..004).
@@ -389,10 +390,10 @@ class Renderer:
             self._compiled = torch.compile(pair_sums, dynamic=True)
         return self._compiled
 
-    def _shares(self, R: int) -> bool:
+    def _shares(self) -> bool:
         if self.share_geometry is not None:
             return bool(self.share_geometry)
-        return not self.use_compile or R <= SHARE_COMPILED_MAX_R
+        return not self.use_compile
 
     def _kernel_grouped(self):
         if not self.use_compile:
@@ -405,7 +406,7 @@ class Renderer:
                               stats: RenderStats) -> torch.Tensor:
         """[L, pixels of sd, 4] float32: per pixel, the sums of :func:`pair_sums` over the pixel's
         covered subsamples of this surface (not yet divided by S^2)."""
-        if sd.groups is not None and self._shares(int(sd.groups.shape[1])):
+        if sd.groups is not None and self._shares():
             return self._compute_grouped_sums(sd, sl, tex, stats)
         sc = self.scene
         man = self.manifest
