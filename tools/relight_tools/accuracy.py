@@ -196,6 +196,12 @@ def run_scene_bench(out_dir: str | os.PathLike, scenes: list[str] | None = None,
             raise ValueError(f"unknown scene {name!r}: use one of {', '.join(SCENES)}")
         if name not in settings:
             raise ValueError(f"no settings for scene {name!r}")
+    from .demo import DEMO_LOOKS
+
+    kinds = [k for _, k, _ in DEMO_LOOKS if k]
+    for lk in looks:
+        if lk != "base" and lk not in kinds:
+            raise ValueError(f"unknown look {lk!r}: use base or a demo configurator map: {', '.join(kinds)}")
     spp_of = {n: (ref_spp if isinstance(ref_spp, int) else (ref_spp or {}).get(n, DEFAULT_REF_SPP.get(n, 4096)))
               for n in scenes}
     if min(spp_of.values()) < 2 or repeats < 1:

@@ -137,3 +137,12 @@ def test_bench_report_includes_the_scenes(sweep):
     p = _point(res, SMALL, "hexagon", FINE)
     row = next(l for l in text.splitlines() if l.startswith(FINE.label) and f"{p['psnr_db']:.2f}" in l)
     assert f"{p['mean_flip']:.4f}" in row
+
+
+def test_bench_scenes_refuses_unknown_scenes_and_looks(tmp_path, capsys):
+    from relight.cli import main
+
+    assert main(["bench-scenes", "--scenes", "kitchen", "-o", str(tmp_path)]) == 1
+    assert "unknown scene 'kitchen'" in capsys.readouterr().err
+    assert main(["bench-scenes", "--quick", "--scenes", SMALL, "--looks", "marble", "-q", "-o", str(tmp_path)]) == 1
+    assert "unknown look 'marble'" in capsys.readouterr().err
