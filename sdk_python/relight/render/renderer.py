@@ -190,8 +190,10 @@ class Renderer:
             raise ValueError("chunk_pairs, sample_chunk and tile_subsamples must be >= 1")
         self.cache_entries = max(1, int(cache_entries))
         self.use_compile = bool(compile) if compile is not None else self.scene.pairs_per_render() >= AUTO_COMPILE_PAIRS
-        self._compiled = None
-        self._compiled_grouped = None
+        self._compiled: dict[bool, object] = {}
+        # per light: centre and normal in float64 on the device (for the light-centred positions)
+        self._light_frames = ([torch.tensor(l.center, dtype=torch.float64, device=self.device) for l in self.scene.lights],
+                              [torch.tensor(l.normal, dtype=torch.float64, device=self.device) for l in self.scene.lights])
         self.share_geometry = share_geometry
         self._cache: dict[str, OrderedDict] = {s.name: OrderedDict() for s in self.scene.surfaces}
         self._textures: OrderedDict = OrderedDict()
@@ -383,45 +385,61 @@ class Renderer:
             cache.popitem(last=False)
         return sums
 
-    def _kernel(self):
+    def _kernel(self, grouped: bool):
+        """The pair kernel (:func:`pair_sums`, or :func:`pair_sums_grouped` for groups), compiled
+        on first use when ``use_compile``."""
+        eager = pair_sums_grouped if grouped else pair_sums
         if not self.use_compile:
-            return pair_sums
-        if self._compiled is None:
-            self._compiled = torch.compile(pair_sums, dynamic=True)
-        return self._compiled
+            return eager
+        if grouped not in self._compiled:
+            self._compiled[grouped] = torch.compile(eager, dynamic=True)
+        return self._compiled[grouped]
 
     def _shares(self) -> bool:
         if self.share_geometry is not None:
             return bool(self.share_geometry)
         return not self.use_compile
 
-    def _kernel_grouped(self):
-        if not self.use_compile:
-            return pair_sums_grouped
-        if self._compiled_grouped is None:
-            self._compiled_grouped = torch.compile(pair_sums_grouped, dynamic=True)
-        return self._compiled_grouped
-
     def _compute_surface_sums(self, sd: SurfaceData, sl: SurfaceLook, tex: torch.Tensor | None,
                               stats: RenderStats) -> torch.Tensor:
         """[L, pixels of sd, 4] float32: per pixel, the sums of :func:`pair_sums` over the pixel's
-        covered subsamples of this surface (not yet divided by S^2)."""
-        if sd.groups is not None and self._shares():
-            return self._compute_grouped_sums(sd, sl, tex, stats)
-        sc = self.scene
-        man = self.manifest
+        covered subsamples of this surface (not yet divided by S^2).
+
+        Tiles of subsamples, or where ssUV > ssGeometry and the work is shared (:meth:`_shares`)
+        tiles of whole groups (a geometry subsample and its R shading subsamples on this surface,
+        ``sd.groups``) whose geometry part is computed once (:func:`pair_sums_grouped`)."""
         dev = self.device
-        P = man.page_size
-        L = len(sc.lights)
-        acc = torch.zeros(L, sd.pix.shape[0], 4, dtype=torch.float32, device=dev)
+        acc = torch.zeros(len(self.scene.lights), sd.pix.shape[0], 4, dtype=torch.float32, device=dev)
         shin = torch.tensor(float(sl.material.shininess), dtype=torch.float32, device=dev)
-        centers = [torch.tensor(l.center, dtype=torch.float64, device=dev) for l in sc.lights]
-        normals = [torch.tensor(l.normal, dtype=torch.float64, device=dev) for l in sc.lights]
+        if sd.groups is not None and self._shares():
+            groups = sd.groups
+            R = int(groups.shape[1])
+            Tg = max(1, self.tile_subsamples // R)
+            for g0 in range(0, int(groups.shape[0]), Tg):
+                gm = groups[g0:g0 + Tg]
+                g = int(gm.shape[0])
+                present = gm >= 0
+                idx = torch.where(present, gm, gm[:, :1])  # absent members point at member 0 (masked below)
+                first = gm[:, 0]
+                x, Nh = sd.x[first], sd.Nh[first]
+                xx = (x * x).sum(-1, keepdim=True)
+                wo = -x * torch.rsqrt(xx)
+                geo = torch.cat([Nh, wo, xx], dim=1)  # GEO_COLUMNS
+                if tex is not None:
+                    n = perturb_normals(tex, sd.uv[idx.reshape(-1)], Nh.repeat_interleave(R, 0),
+                                        sd.Tp[first].repeat_interleave(R, 0), sl.uv_scale, sl.uv_rotation_deg,
+                                        sl.uv_offset).reshape(g, R, 3)
+                else:
+                    n = Nh[:, None, :].expand(g, R, 3)
+                nwo = (n * wo[:, None, :]).sum(-1, keepdim=True)
+                mem = torch.cat([n, nwo, _inv_positive(nwo)], dim=2) * present[:, :, None]  # MEMBER_COLUMNS; absent: 0
+                self._add_light_sums(acc, x, sd.page[first], sd.in_page[first], (geo, mem), sd.slot[idx],
+                                     present.sum(1), None, True, shin, stats)
+            return acc
         T = self.tile_subsamples
         one_per_pixel = sd.pix.shape[0] == sd.count  # every pixel holds one subsample: slot = index
         for c0 in range(0, sd.count, T):
             x, Nh = sd.x[c0:c0 + T], sd.Nh[c0:c0 + T]
-            slots, page, in_page = sd.slot[c0:c0 + T], sd.page[c0:c0 + T], sd.in_page[c0:c0 + T]
             m = int(x.shape[0])
             common = torch.empty(m, 12, dtype=torch.float32, device=dev)  # SUB_COLUMNS
             if tex is not None:
@@ -437,195 +455,93 @@ class Renderer:
             common[:, 6:9] = wo
             nwo = (n * wo).sum(-1, keepdim=True)
             common[:, 9:10] = nwo
-            pos = nwo > 0
-            common[:, 10:11] = torch.where(pos, 1.0 / torch.where(pos, nwo, torch.ones_like(nwo)), torch.zeros_like(nwo))
-            x64 = x.to(torch.float64)
-            for li, (light, c_l, n_l) in enumerate(zip(sc.lights, centers, normals)):
-                cls = light.page_class[page]
-                is_lit = cls == PAGE_LIT
-                is_mixed = cls == PAGE_MIXED
-                n_lit, n_mixed = int(is_lit.sum()), int(is_mixed.sum())
-                stats.skipped_subsample_lights += m - n_lit - n_mixed
-                if n_lit + n_mixed == 0:
-                    continue  # every page occluded for this light: no light work (§15.7)
-                xp64 = x64 - c_l  # light-centred, float64 then rounded (§15.1)
-                xl_all = torch.cat([xp64, (xp64 @ n_l)[:, None]], dim=1).to(torch.float32)  # LIGHT_COLUMNS
-                for count, mask, with_vis in ((n_lit, is_lit, False), (n_mixed, is_mixed, True)):
-                    if count == 0:
-                        continue
-                    if count == m:  # the whole tile: no gather
-                        xl, sub, sl_idx, pg, ip = xl_all, common, slots, page, in_page
-                    else:
-                        sel = torch.nonzero(mask).squeeze(1)
-                        xl, sub, sl_idx, pg, ip = xl_all[sel], common[sel], slots[sel], page[sel], in_page[sel]
-                    words = None
-                    if with_vis:  # mixed pages: the pool words (bundle.md §9.3 addressing)
-                        words = light.pool[light.page_index[pg.long()] * (P * P) + ip.long()]
-                    sums = self._light_sums(xl, sub, light.samples, shin, words, stats)
-                    if count == m and one_per_pixel:  # slots c0 .. c0 + m - 1: a plain add
-                        acc[li, c0:c0 + m] += sums
-                    else:
-                        acc[li].index_add_(0, sl_idx, sums)
+            common[:, 10:11] = _inv_positive(nwo)
+            self._add_light_sums(acc, x, sd.page[c0:c0 + T], sd.in_page[c0:c0 + T], (common,), sd.slot[c0:c0 + T],
+                                 None, slice(c0, c0 + m) if one_per_pixel else None, False, shin, stats)
         return acc
 
-    def _compute_grouped_sums(self, sd: SurfaceData, sl: SurfaceLook, tex: torch.Tensor | None,
-                              stats: RenderStats) -> torch.Tensor:
-        """:meth:`_compute_surface_sums` for ssUV > ssGeometry: tiles of whole groups (a geometry
-        subsample and its R shading subsamples on this surface, ``sd.groups``), the geometry part
-        of the pair work once per group (:func:`pair_sums_grouped`)."""
-        sc = self.scene
-        dev = self.device
+    def _add_light_sums(self, acc: torch.Tensor, x: torch.Tensor, page: torch.Tensor, in_page: torch.Tensor,
+                        rows: tuple[torch.Tensor, ...], slots: torch.Tensor, per_row: torch.Tensor | None,
+                        whole: slice | None, grouped: bool, shin: torch.Tensor, stats: RenderStats) -> None:
+        """Add every light's sums for one tile of m rows to ``acc`` [L, pixels, 4].
+
+        ``x``: float32 [m, 3] positions; ``page``, ``in_page``: int32 [m]; ``rows``: the kernel's
+        per-row inputs after ``xl`` (a row is a subsample, or with ``grouped`` a geometry subsample
+        and its members); ``slots``: int64 [m] or [m, R] pixel slot of each member; ``per_row``:
+        int64 [m] present members per row (None: one each); ``whole``: the slice of ``acc`` that
+        the tile's rows fill in order (one subsample per pixel), or None."""
         P = self.manifest.page_size
-        L = len(sc.lights)
-        groups = sd.groups
-        R = int(groups.shape[1])
-        acc = torch.zeros(L, sd.pix.shape[0], 4, dtype=torch.float32, device=dev)
-        shin = torch.tensor(float(sl.material.shininess), dtype=torch.float32, device=dev)
-        centers = [torch.tensor(l.center, dtype=torch.float64, device=dev) for l in sc.lights]
-        normals = [torch.tensor(l.normal, dtype=torch.float64, device=dev) for l in sc.lights]
-        Tg = max(1, self.tile_subsamples // R)
-        for g0 in range(0, int(groups.shape[0]), Tg):
-            gm = groups[g0:g0 + Tg]
-            g = int(gm.shape[0])
-            present = gm >= 0
-            idx = torch.where(present, gm, gm[:, :1])  # absent members point at member 0 (masked below)
-            first = gm[:, 0]
-            x, Nh, Tp = sd.x[first], sd.Nh[first], sd.Tp[first]
-            page, in_page = sd.page[first], sd.in_page[first]
-            xx = (x * x).sum(-1, keepdim=True)
-            wo = -x * torch.rsqrt(xx)
-            geo = torch.cat([Nh, wo, xx], dim=1)  # GEO_COLUMNS
-            if tex is not None:
-                n = perturb_normals(tex, sd.uv[idx.reshape(-1)], Nh.repeat_interleave(R, 0), Tp.repeat_interleave(R, 0),
-                                    sl.uv_scale, sl.uv_rotation_deg, sl.uv_offset).reshape(g, R, 3)
-            else:
-                n = Nh[:, None, :].expand(g, R, 3)
-            nwo = (n * wo[:, None, :]).sum(-1, keepdim=True)
-            pos = nwo > 0
-            inv_nwo = torch.where(pos, 1.0 / torch.where(pos, nwo, torch.ones_like(nwo)), torch.zeros_like(nwo))
-            mem = torch.cat([n, nwo, inv_nwo], dim=2) * present[:, :, None]  # MEMBER_COLUMNS; absent: 0
-            slots = sd.slot[idx]
-            n_members = int(present.sum())
-            x64 = x.to(torch.float64)
-            for li, (light, c_l, n_l) in enumerate(zip(sc.lights, centers, normals)):
-                cls = light.page_class[page]
-                is_lit = cls == PAGE_LIT
-                is_mixed = cls == PAGE_MIXED
-                n_lit, n_mixed = int(is_lit.sum()), int(is_mixed.sum())
-                if n_lit + n_mixed == 0:
-                    stats.skipped_subsample_lights += n_members
-                    continue  # every page occluded for this light: no light work (§15.7)
-                stats.skipped_subsample_lights += int(present[~(is_lit | is_mixed)].sum())
-                xp64 = x64 - c_l  # light-centred, float64 then rounded (§15.1)
-                xl_all = torch.cat([xp64, (xp64 @ n_l)[:, None]], dim=1).to(torch.float32)  # LIGHT_COLUMNS
-                for count, mask, with_vis in ((n_lit, is_lit, False), (n_mixed, is_mixed, True)):
-                    if count == 0:
-                        continue
-                    if count == g:
-                        xl, ge, me, sl_idx, pg, ip, pr = xl_all, geo, mem, slots, page, in_page, present
-                    else:
-                        sel = torch.nonzero(mask).squeeze(1)
-                        xl, ge, me, sl_idx = xl_all[sel], geo[sel], mem[sel], slots[sel]
-                        pg, ip, pr = page[sel], in_page[sel], present[sel]
-                    words = None
-                    if with_vis:  # mixed pages: the pool words (bundle.md §9.3 addressing)
-                        words = light.pool[light.page_index[pg.long()] * (P * P) + ip.long()]
-                    sums = self._grouped_light_sums(xl, ge, me, light.samples, shin, words, int(pr.sum()), stats)
+        m = int(x.shape[0])
+        total = m if per_row is None else int(per_row.sum())
+        x64 = x.to(torch.float64)
+        for li, (light, c_l, n_l) in enumerate(zip(self.scene.lights, *self._light_frames)):
+            cls = light.page_class[page]
+            is_lit = cls == PAGE_LIT
+            is_mixed = cls == PAGE_MIXED
+            n_lit, n_mixed = int(is_lit.sum()), int(is_mixed.sum())
+            if n_lit + n_mixed == 0:
+                stats.skipped_subsample_lights += total
+                continue  # every page occluded for this light: no light work (§15.7)
+            xp64 = x64 - c_l  # light-centred, float64 then rounded (§15.1)
+            xl_all = torch.cat([xp64, (xp64 @ n_l)[:, None]], dim=1).to(torch.float32)  # LIGHT_COLUMNS
+            done = 0
+            for count, mask, with_vis in ((n_lit, is_lit, False), (n_mixed, is_mixed, True)):
+                if count == 0:
+                    continue
+                if count == m:  # the whole tile: no gather
+                    xl, rs, sl_idx, pg, ip, members = xl_all, rows, slots, page, in_page, total
+                else:
+                    sel = torch.nonzero(mask).squeeze(1)
+                    xl, rs, sl_idx, pg, ip = xl_all[sel], tuple(r[sel] for r in rows), slots[sel], page[sel], in_page[sel]
+                    members = count if per_row is None else int(per_row[sel].sum())
+                done += members
+                words = None
+                if with_vis:  # mixed pages: the pool words (bundle.md §9.3 addressing)
+                    words = light.pool[light.page_index[pg.long()] * (P * P) + ip.long()]
+                sums = self._light_sums(grouped, xl, rs, light.samples, shin, words, members, stats)
+                if count == m and whole is not None:  # slots in order: a plain add
+                    acc[li, whole] += sums
+                else:
                     acc[li].index_add_(0, sl_idx.reshape(-1), sums.reshape(-1, 4))
-        return acc
+            stats.skipped_subsample_lights += total - done
 
-    def _grouped_light_sums(self, xl: torch.Tensor, geo: torch.Tensor, mem: torch.Tensor, samples: torch.Tensor,
-                            shin: torch.Tensor, words: torch.Tensor | None, members: int,
-                            stats: RenderStats) -> torch.Tensor:
-        """[g, R, 4] sums over all samples of one light for g groups; chunks of at most chunk_pairs
-        (member, sample) pairs. ``members``: present members (for the pair counts)."""
-        g, R = int(mem.shape[0]), int(mem.shape[1])
+    def _light_sums(self, grouped: bool, xl: torch.Tensor, rows: tuple[torch.Tensor, ...], samples: torch.Tensor,
+                    shin: torch.Tensor, words: torch.Tensor | None, members: int, stats: RenderStats) -> torch.Tensor:
+        """Sums over all samples of one light for m rows: ``xl`` [m, 4], ``rows`` as the kernel
+        takes them after ``xl``; ``words``: int32 [m, K] pool words (mixed pages) or None (lit
+        pages); ``members``: shading subsamples in the rows (for the pair counts). Returns [m, 4],
+        or [m, R, 4] for groups. Chunks of at most chunk_pairs (subsample, sample) pairs."""
+        m = int(xl.shape[0])
+        R = int(rows[-1].shape[1]) if grouped else 1
         n = int(samples.shape[1])
         ks = min(n, self.sample_chunk, self.chunk_pairs)
-        gc = max(1, self.chunk_pairs // (ks * R))
-        out = torch.zeros(g, R, 4, dtype=torch.float32, device=mem.device)
-        kernel = self._kernel_grouped()
+        mc = max(1, self.chunk_pairs // (ks * R))
+        out = torch.zeros((m, R, 4) if grouped else (m, 4), dtype=torch.float32, device=xl.device)
+        kernel = self._kernel(grouped)
         for k0 in range(0, n, ks):
             k1 = min(n, k0 + ks)
             smp = samples[:, k0:k1]
-            kk = torch.arange(k0, k1, device=mem.device, dtype=torch.int32) if words is not None else None
-            for m0 in range(0, g, gc):
-                m1 = min(g, m0 + gc)
+            kk = torch.arange(k0, k1, device=xl.device, dtype=torch.int32) if words is not None else None
+            for m0 in range(0, m, mc):
+                m1 = min(m, m0 + mc)
                 w = None if words is None else words[m0:m1]
-                out[m0:m1] += self._call_grouped(kernel, xl[m0:m1], geo[m0:m1], mem[m0:m1], smp, shin, w, kk)
+                out[m0:m1] += self._call(grouped, kernel, xl[m0:m1], tuple(r[m0:m1] for r in rows), smp, shin, w, kk)
                 stats.max_chunk_pairs = max(stats.max_chunk_pairs, (m1 - m0) * R * (k1 - k0))
         stats.pairs += members * n
         if words is not None:
             stats.vis_pairs += members * n
         return out
 
-    def _call_grouped(self, kernel, xl: torch.Tensor, geo: torch.Tensor, mem: torch.Tensor, smp: torch.Tensor,
-                      shin: torch.Tensor, words: torch.Tensor | None, bits: torch.Tensor | None) -> torch.Tensor:
-        if kernel is pair_sums_grouped:
-            return pair_sums_grouped(xl, geo, mem, smp, shin, words, bits)
-        g, k = int(geo.shape[0]), int(smp.shape[1])
-        pm, pk = -g % COMPILE_PAD, -k % COMPILE_PAD
-        if pm:
-            xl = torch.cat([xl, xl[:1].expand(pm, -1)], dim=0)
-            geo = torch.cat([geo, geo[:1].expand(pm, -1)], dim=0)
-            mem = torch.cat([mem, mem[:1].expand(pm, -1, -1)], dim=0)
-        if pk:
-            pad = smp[:, :1].expand(-1, pk).clone()
-            pad[4] = math.inf  # cos_l < 0: never contributes
-            smp = torch.cat([smp, pad], dim=1)
-        if words is not None:
-            if pm:
-                words = torch.cat([words, words[:1].expand(pm, -1)], dim=0)
-            if words.shape[1] < 2:
-                words = torch.cat([words, torch.zeros_like(words)], dim=1)
-        if bits is not None and pk:
-            bits = torch.cat([bits, bits[:1].expand(pk)])
-        for t, dim in ((xl, 1), (geo, 1), (mem, 1), (mem, 2), (smp, 0)):
-            torch._dynamo.mark_static(t, dim)
-        try:
-            out = kernel(xl, geo, mem, smp, shin, words, bits)
-        except Exception as e:  # compilation needs a C++ compiler (CPU) or triton (CUDA)
-            warnings.warn(f"torch.compile failed ({type(e).__name__}: {e}); using the eager kernel", RuntimeWarning)
-            self.use_compile = False
-            self.stats.compiled = False
-            return pair_sums_grouped(xl[:g], geo[:g], mem[:g], smp[:, :k], shin, None if words is None else words[:g],
-                                     None if bits is None else bits[:k])
-        return out[:g]
-
-    def _light_sums(self, xl: torch.Tensor, sub: torch.Tensor, samples: torch.Tensor, shin: torch.Tensor,
-                    words: torch.Tensor | None, stats: RenderStats) -> torch.Tensor:
-        """Sums over all samples of one light for subsamples ``xl`` [m, 4], ``sub`` [m, 12];
-        ``words``: int32 [m, K] pool words (mixed pages) or None (lit pages). Chunks of at most
-        chunk_pairs pairs."""
-        m = int(sub.shape[0])
-        n = int(samples.shape[1])
-        ks = min(n, self.sample_chunk, self.chunk_pairs)
-        mc = max(1, self.chunk_pairs // ks)
-        out = torch.zeros(m, 4, dtype=torch.float32, device=sub.device)
-        kernel = self._kernel()
-        for k0 in range(0, n, ks):
-            k1 = min(n, k0 + ks)
-            smp = samples[:, k0:k1]
-            kk = torch.arange(k0, k1, device=sub.device, dtype=torch.int32) if words is not None else None
-            for m0 in range(0, m, mc):
-                m1 = min(m, m0 + mc)
-                w = None if words is None else words[m0:m1]
-                out[m0:m1] += self._call(kernel, xl[m0:m1], sub[m0:m1], smp, shin, w, kk)
-                stats.pairs += (m1 - m0) * (k1 - k0)
-                stats.max_chunk_pairs = max(stats.max_chunk_pairs, (m1 - m0) * (k1 - k0))
-                if words is not None:
-                    stats.vis_pairs += (m1 - m0) * (k1 - k0)
-        return out
-
-    def _call(self, kernel, xl: torch.Tensor, sub: torch.Tensor, smp: torch.Tensor, shin: torch.Tensor,
-              words: torch.Tensor | None, bits: torch.Tensor | None) -> torch.Tensor:
-        if kernel is pair_sums:
-            return pair_sums(xl, sub, smp, shin, words, bits)
-        m, k = int(sub.shape[0]), int(smp.shape[1])
+    def _call(self, grouped: bool, kernel, xl: torch.Tensor, rows: tuple[torch.Tensor, ...], smp: torch.Tensor,
+              shin: torch.Tensor, words: torch.Tensor | None, bits: torch.Tensor | None) -> torch.Tensor:
+        eager = pair_sums_grouped if grouped else pair_sums
+        if kernel is eager:
+            return eager(xl, *rows, smp, shin, words, bits)
+        m, k = int(xl.shape[0]), int(smp.shape[1])
         pm, pk = -m % COMPILE_PAD, -k % COMPILE_PAD
+        ins = (xl, *rows)
         if pm:
-            xl = torch.cat([xl, xl[:1].expand(pm, -1)], dim=0)
-            sub = torch.cat([sub, sub[:1].expand(pm, -1)], dim=0)
+            ins = tuple(torch.cat([t, t[:1].expand(pm, *t.shape[1:])], dim=0) for t in ins)
         if pk:
             pad = smp[:, :1].expand(-1, pk).clone()
             pad[4] = math.inf  # n_l . (y - c_l) = +inf: cos_l < 0, never contributes
@@ -637,17 +553,24 @@ class Renderer:
                 words = torch.cat([words, torch.zeros_like(words)], dim=1)
         if bits is not None and pk:
             bits = torch.cat([bits, bits[:1].expand(pk)])
-        # The column / row counts are constants of the layout; marking them static keeps dynamo
-        # from equating them with a chunk size that happens to be equal (duck sizing).
-        torch._dynamo.mark_static(xl, 1)
-        torch._dynamo.mark_static(sub, 1)
+        # The column / row counts (and a group's R) are constants of the layout; marking them
+        # static keeps dynamo from equating them with a chunk size that happens to be equal.
+        for t in ins:
+            for dim in range(1, t.dim()):
+                torch._dynamo.mark_static(t, dim)
         torch._dynamo.mark_static(smp, 0)
         try:
-            out = kernel(xl, sub, smp, shin, words, bits)
+            out = kernel(*ins, smp, shin, words, bits)
         except Exception as e:  # compilation needs a C++ compiler (CPU) or triton (CUDA)
             warnings.warn(f"torch.compile failed ({type(e).__name__}: {e}); using the eager kernel", RuntimeWarning)
             self.use_compile = False
             self.stats.compiled = False
-            return pair_sums(xl[:m], sub[:m], smp[:, :k], shin, None if words is None else words[:m],
-                             None if bits is None else bits[:k])
+            return eager(*(t[:m] for t in ins), smp[:, :k], shin, None if words is None else words[:m],
+                         None if bits is None else bits[:k])
         return out[:m]
+
+
+def _inv_positive(v: torch.Tensor) -> torch.Tensor:
+    """1 / v where v > 0, else 0 (the ``inv_nwo`` column: f_spec = 0 where n.w_o <= 0, §10)."""
+    pos = v > 0
+    return torch.where(pos, 1.0 / torch.where(pos, v, torch.ones_like(v)), torch.zeros_like(v))
