@@ -25,7 +25,6 @@ mean((R1 - R2)^2) / 4 for the mean of two independent halves): errors close to i
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -182,7 +181,7 @@ def run_scene_bench(out_dir: str | os.PathLike, scenes: list[str] | None = None,
     from relight.imageio import write_exr_rgb
     from relight.reader import declared_bytes
     from relight.render import Renderer
-    from relight.render.bench import time_render
+    from relight.render.bench import environment, time_render, write_csv
 
     from .bake import BakeOptions, bake, parse_samples
     from .mapgen import write_maps
@@ -262,12 +261,12 @@ def run_scene_bench(out_dir: str | os.PathLike, scenes: list[str] | None = None,
             _picture(pic, name, look_name, ref, mask, images, [p for p in points if p.scene == name and p.look == look_name])
             pictures.append(pic.name)
     bar.close()
-    result = {"environment": _environment(device), "reference": {"spp": spp_of, "integrator": "Mitsuba direct, "
+    result = {"environment": environment(device), "reference": {"spp": spp_of, "integrator": "Mitsuba direct, "
               "emitter sampling only, relight BSDF, two independent halves"}, "seconds": time.perf_counter() - t_start,
               "points": [asdict(p) for p in points], "pictures": pictures, "compiled": compile}
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenes.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
-    _write_csv(out / "scenes.csv", points)
+    write_csv(out / "scenes.csv", points, _CSV_FIELDS)
     _plot(out / "scenes.png", points, device)
     return result
 
@@ -278,30 +277,9 @@ def _corrected(psnr_db: float, peak2: float, noise_mse: float) -> float:
     return 10.0 * math.log10(peak2 / left) if left > 0 else math.inf
 
 
-def _environment(device: str) -> dict:
-    from relight.render.bench import _cpu_model
-
-    import torch
-
-    env = {"cpu": _cpu_model(), "torch": torch.__version__, "threads": torch.get_num_threads(), "device": device}
-    if device.startswith("cuda"):
-        env["gpu"] = torch.cuda.get_device_name(torch.device(device))
-    return env
-
-
 _CSV_FIELDS = ["scene", "look", "setting", "ss_geometry", "ss_uv", "samples", "width", "height", "median_ms", "pairs",
                "bundle_bytes", "bake_s", "psnr_db", "mean_flip", "rel_mse", "interior_fraction", "reference_spp",
                "reference_noise_psnr_db", "psnr_corrected_db"]
-
-
-def _write_csv(path: Path, points: list[ScenePoint]) -> None:
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=_CSV_FIELDS)
-        w.writeheader()
-        for p in points:
-            d = asdict(p)
-            d["samples"] = "+".join(map(str, p.samples))
-            w.writerow({k: d[k] for k in _CSV_FIELDS})
 
 
 def _plot(path: Path, points: list[ScenePoint], device: str) -> None:

@@ -52,7 +52,8 @@ from .benchscene import room_scene
 from .metrics import mean_flip, psnr, rel_mse
 from .renderer import Renderer
 
-__all__ = ["Plan", "plan_for", "run_bench", "time_render", "report", "scenes_report", "add_bench_command", "SEED_TABLE_5_1", "SEED_TABLE_5_2"]
+__all__ = ["Plan", "plan_for", "run_bench", "time_render", "report", "scenes_report", "environment",
+           "write_csv", "add_bench_command", "SEED_TABLE_5_1", "SEED_TABLE_5_2"]
 
 #: Seed thesis, Table 5.1: ms on a GTX 1080 Ti, small scene 808x1080, one disc light; None = "< 16.66"
 #: (the application was capped at 60 fps).
@@ -246,11 +247,13 @@ def _cpu_model() -> str:
         return platform.processor()
 
 
-def _environment(plan: Plan) -> dict:
+def environment(device: str) -> dict:
+    """Where a benchmark ran: CPU model and count, torch version and threads, Python, the device
+    (and the GPU's name on CUDA)."""
     env = {"cpu": _cpu_model(), "torch": torch.__version__, "threads": torch.get_num_threads(),
-           "python": platform.python_version(), "device": plan.device}
-    if plan.device.startswith("cuda"):
-        env["gpu"] = torch.cuda.get_device_name(torch.device(plan.device))
+           "python": platform.python_version(), "device": device}
+    if device.startswith("cuda"):
+        env["gpu"] = torch.cuda.get_device_name(torch.device(device))
     return env
 
 
@@ -374,7 +377,7 @@ def run_bench(plan: Plan, out_dir: str | os.PathLike, progress: bool = True) -> 
         del data
     bar.close()
 
-    result = {"plan": asdict(plan), "environment": _environment(plan), "fits": fits, "interactive": inter,
+    result = {"plan": asdict(plan), "environment": environment(plan.device), "fits": fits, "interactive": inter,
               "sharing": sharing,
               "points": [asdict(p) for p in points], "seconds": time.perf_counter() - t_start,
               "ground_truth": (f"make_room scene with {plan.gt_samples} samples per light, seed {GT_SEED}, exact "
@@ -382,7 +385,7 @@ def run_bench(plan: Plan, out_dir: str | os.PathLike, progress: bool = True) -> 
                                "(Monte Carlo error only); for error against Mitsuba on the baked demo scenes see "
                                "relight bench-scenes (--scenes)")}
     (out / "bench.json").write_text(json.dumps(result, indent=2, default=float))
-    _write_csv(out / "bench.csv", points)
+    write_csv(out / "bench.csv", points, _CSV_FIELDS)
     _plot(out / "bench.png", points, plan)
     return result
 
@@ -392,15 +395,22 @@ _CSV_FIELDS = ["series", "label", "width", "height", "ss", "samples", "pairs", "
                "seed_ms", "seed_note", "full_size", "full_ms_extrapolated", "compiled"]
 
 
-def _write_csv(path: Path, points: list[Point]) -> None:
+def write_csv(path: Path, points: list, fields: list[str]) -> None:
+    """One row per dataclass point, the columns ``fields``: lists (samples per light) written as
+    ``a+b``, tuples (sizes) as ``WxH``, None as empty."""
+    def cell(v):
+        if isinstance(v, list):
+            return "+".join(map(str, v))
+        if isinstance(v, tuple):
+            return "x".join(map(str, v))
+        return "" if v is None else v
+
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=_CSV_FIELDS)
+        w = csv.DictWriter(f, fieldnames=fields)
         w.writeheader()
         for p in points:
             d = asdict(p)
-            d["samples"] = "+".join(map(str, p.samples))
-            d["full_size"] = "" if p.full_size is None else f"{p.full_size[0]}x{p.full_size[1]}"
-            w.writerow({k: d[k] for k in _CSV_FIELDS})
+            w.writerow({k: cell(d[k]) for k in fields})
 
 
 def _plot(path: Path, points: list[Point], plan: Plan) -> None:
