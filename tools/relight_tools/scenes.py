@@ -327,12 +327,20 @@ def _xml(scene: DemoScene, camera: str, meshes: dict[str, str], statics: list, l
 # The scenes
 
 
+def _write_meshes(out: Path, prefix: str, parts: dict) -> dict[str, str]:
+    """Write each shape id's mesh as ``meshes/<prefix>_<id>.ply`` under ``out``; returns id -> the
+    path relative to the scene file."""
+    meshes = {}
+    for sid, mesh in parts.items():
+        rel = f"meshes/{prefix}_{sid}.ply"
+        write_ply(out / rel, *mesh)
+        meshes[sid] = rel
+    return meshes
+
+
 def _bathroom_small(scene: DemoScene, out: Path) -> str:
     x0, x1, y1, zb, zf = -1.1, 1.1, 2.5, -2.6, 0.3
-    meshes = {}
-    for sid, mesh in _room_planes(x0, x1, y1, zb, zf).items():
-        write_ply(out / "meshes" / f"bathroom-small_{sid}.ply", *mesh)
-        meshes[sid] = f"meshes/bathroom-small_{sid}.ply"
+    meshes = _write_meshes(out, "bathroom-small", _room_planes(x0, x1, y1, zb, zf))
     statics = [
         _Box("Ceiling", (x0, y1, zb), (x1, y1 + 0.05, zf), _WHITE),
         _Box("FrontWall", (x0, 0.0, zf), (x1, y1, zf + 0.05), _WHITE),
@@ -349,10 +357,7 @@ def _bathroom_small(scene: DemoScene, out: Path) -> str:
 
 def _bathroom_big(scene: DemoScene, out: Path) -> str:
     x0, x1, y1, zb, zf = -2.3, 2.3, 2.6, -3.4, 0.3
-    meshes = {}
-    for sid, mesh in _room_planes(x0, x1, y1, zb, zf).items():
-        write_ply(out / "meshes" / f"bathroom-big_{sid}.ply", *mesh)
-        meshes[sid] = f"meshes/bathroom-big_{sid}.ply"
+    meshes = _write_meshes(out, "bathroom-big", _room_planes(x0, x1, y1, zb, zf))
     statics = [
         _Box("Ceiling", (x0, y1, zb), (x1, y1 + 0.05, zf), _WHITE),
         _Box("FrontWall", (x0, 0.0, zf), (x1, y1, zf + 0.05), _WHITE),
@@ -381,7 +386,6 @@ def _curved(scene: DemoScene, out: Path) -> str:
     R, zc, x0, x1, y1, zf = 1.5, -1.6, -1.1, 1.1, 2.5, 0.3
     seg = 48
     z_side = zc - math.sqrt(R * R - x1 * x1)  # where the curved wall meets the side walls
-    meshes = {}
     d = zf - z_side
     parts = {
         "Floor": _curved_floor(R, zc, x0, x1, zf, 0.0, True, seg),
@@ -390,9 +394,7 @@ def _curved(scene: DemoScene, out: Path) -> str:
         "RightWall": _grid_mesh(np.array([x1, 0.0, z_side]), np.array([0, 0, d]), np.array([0, y1, 0]), 1, 1),
         "Ceiling": _curved_floor(R, zc, x0, x1, zf, y1, False, seg),
     }
-    for sid, mesh in parts.items():
-        write_ply(out / "meshes" / f"curved_{sid}.ply", *mesh)
-        meshes[sid] = f"meshes/curved_{sid}.ply"
+    meshes = _write_meshes(out, "curved", parts)
     statics = [
         _Box("FrontWall", (x0, 0.0, zf), (x1, y1, zf + 0.05), _WHITE),
         _Cylinder("Column", (-0.45, -2.35), 0.16, 0.0, 1.1, _STONE),
