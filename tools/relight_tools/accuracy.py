@@ -195,19 +195,15 @@ def run_scene_bench(out_dir: str | os.PathLike, scenes: list[str] | None = None,
             raise ValueError(f"unknown scene {name!r}: use one of {', '.join(SCENES)}")
         if name not in settings:
             raise ValueError(f"no settings for scene {name!r}")
-    from .demo import DEMO_LOOKS
-
-    kinds = [k for _, k, _ in DEMO_LOOKS if k]
-    for lk in looks:
-        if lk != "base" and lk not in kinds:
-            raise ValueError(f"unknown look {lk!r}: use base or a demo configurator map: {', '.join(kinds)}")
+    out = Path(out_dir)
+    work = out / "scenes_work"
+    maps_dir = (work / "maps").resolve()
+    for lk in looks:  # refuse an unknown look before any work
+        _look(lk, (), maps_dir)
     spp_of = {n: (ref_spp if isinstance(ref_spp, int) else (ref_spp or {}).get(n, DEFAULT_REF_SPP.get(n, 4096)))
               for n in scenes}
     if min(spp_of.values()) < 2 or repeats < 1:
         raise ValueError("ref_spp must be >= 2 and repeats >= 1")
-    out = Path(out_dir)
-    work = out / "scenes_work"
-    maps_dir = (work / "maps").resolve()
     write_maps(maps_dir, [k for k in looks if k != "base"], size=256, formats=("png",))
     t_start = time.perf_counter()
     total = sum(len(settings[s]) * (1 + len(looks)) + len(looks) for s in scenes)
