@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.relight-installed
 
-.PHONY: demo test setup clean rules
+.PHONY: demo test setup clean rules fuzz
 
 setup: $(STAMP)
 
@@ -19,6 +19,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# A longer fuzz campaign than make test's short run: FUZZ_SECONDS per harness (fuzz/run.py).
+FUZZ_SECONDS ?= 600
+fuzz: $(STAMP)
+	nice -n 10 $(PY) -m fuzz.run --seconds $(FUZZ_SECONDS)
 
 rules: $(STAMP)
 	$(PY) -m relight.codes > spec/rules.md
