@@ -2,26 +2,38 @@
 
     python -m relight_conformance.build [--cases DIR]
 
-Steps: write every bundle recipe (negative bundles are broken copies of a valid base), write the
-looks and their maps, check that each valid bundle validates and each negative case is refused by
-the oracle runtime for the stated reason, render every image case with the float64 oracle, measure
-the float32 error of each case against its tolerance, and write ``manifest.json`` and
-``coverage.md``. Only the files this builder owns are replaced.
+Steps: write every bundle recipe (negative bundles are broken copies of a valid base, a packed
+one is the .usdz of another), write the looks and their maps, check that each valid bundle
+validates and each negative case is refused by the oracle runtime for the stated reason, render
+every image case with the float64 oracle, measure the float32 error of each case against its
+tolerance, and write ``manifest.json`` and ``coverage.md``.
+
+The suite is built in a staging folder next to the target (``.NAME.new-PID-*``) and swapped in
+only when complete: one atomic ``renameat2(RENAME_EXCHANGE)`` on Linux, two renames elsewhere. A
+build killed at any point leaves the previous suite in place (killed between the fallback's two
+renames, the next run puts it back); each run first removes the staging folders of dead builds.
+Entries of the target that the builder does not own are carried over into the new suite.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
+import errno
 import json
 import os
 import shutil
+import signal
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 import relight
+from relight.codes import RULES, Severity
 from relight.errors import RelightError
 from relight.imageio import write_exr_rgb
 
@@ -30,11 +42,28 @@ from . import oracle
 from .metric import relative_error
 from .oracle_runtime import run as oracle_run
 
-__all__ = ["build", "main", "DEFAULT_CASES_DIR", "MANIFEST", "case_paths"]
+__all__ = ["build", "main", "DEFAULT_CASES_DIR", "MANIFEST", "case_paths", "STOP_AT_ENV", "staging_folders"]
 
 DEFAULT_CASES_DIR = Path(__file__).resolve().parent.parent / "cases"
 MANIFEST = "manifest.json"
 _OWNED = ("bundles", "looks", "expected", MANIFEST, "coverage.md")
+#: Modification time given to every file of a bundle before it is packed: a zip header stores each
+#: member's time (local time, 2 s resolution), so a fixed local 2000-01-01 00:00:00 makes a packed
+#: case's bytes independent of when, and in which time zone, the suite was built.
+PACKED_MTIME = (2000, 1, 1, 0, 0, 0)
+#: Test hook: a build whose environment sets this to a checkpoint name ('bundles': bundles written;
+#: 'cases': the first case done; 'swap': the new suite complete, not yet swapped in;
+#: 'between-renames': the two-rename fallback has set the old suite aside; 'cleanup': swapped in,
+#: the old suite not yet deleted) stops itself there with SIGSTOP, so that a test can SIGKILL it at
+#: a known point. Unset, a checkpoint costs one environment lookup.
+STOP_AT_ENV = "RELIGHT_CONFORMANCE_BUILD_STOP_AT"
+#: renameat2(2) constants (linux/fcntl.h, linux/fs.h).
+_AT_FDCWD, _RENAME_EXCHANGE = -100, 2
+
+
+def _checkpoint(name: str) -> None:
+    if os.environ.get(STOP_AT_ENV) == name and hasattr(signal, "SIGSTOP"):
+        os.kill(os.getpid(), signal.SIGSTOP)
 
 
 def case_paths(spec: C.CaseSpec) -> dict[str, str]:
@@ -54,9 +83,23 @@ def _write_bundles(root: Path, names: set[str], progress: bool) -> None:
             relight.write_bundle(root / "bundles" / name, r.make())
     for name in todo:
         r = C.BUNDLES[name]
-        if r.make is None:
+        if r.packed:
+            _pack(root / "bundles" / r.base, root / "bundles" / name)
+        elif r.make is None:
             C.copy_tree(root / "bundles" / r.base, root / "bundles" / name)
             r.mutate(root / "bundles" / name)
+
+
+def _pack(src: Path, out: Path) -> None:
+    """``src`` packed as one .usdz with relight.pack, every member's time PACKED_MTIME."""
+    t = time.mktime(PACKED_MTIME + (0, 0, -1))
+    with tempfile.TemporaryDirectory(prefix="relight-pack-") as tmp:
+        copy = Path(tmp) / src.name
+        C.copy_tree(src, copy)
+        for f in copy.rglob("*"):
+            if f.is_file():
+                os.utime(f, (t, t))
+        relight.pack(copy, out)
 
 
 def _write_looks(root: Path, names: set[str]) -> None:
@@ -88,6 +131,15 @@ def _check_refused(root: Path, spec: C.CaseSpec) -> str:
     raise AssertionError(f"{spec.id}: the oracle runtime accepted an invalid case")
 
 
+def _check_validator_codes(root: Path, spec: C.CaseSpec) -> None:
+    """Every error the validator finds in a reject case's bundle is one of the case's rules (a look
+    or mode defect sits on a valid bundle): a listed rule set is complete for what the validator sees."""
+    codes = {f.code for f in relight.validate(root / "bundles" / spec.bundle).errors}
+    if not codes <= set(spec.rules):
+        raise AssertionError(f"{spec.id}: the validator also reports {sorted(codes - set(spec.rules))}; "
+                             f"list them in the case's rules (or make the defect minimal)")
+
+
 def _render(root: Path, spec: C.CaseSpec, dtype: type) -> np.ndarray:
     b = relight.open_bundle(root / "bundles" / spec.bundle)
     look = oracle.load_look_file(str(root / "looks" / f"{spec.look}.json"), b.manifest)
@@ -95,35 +147,156 @@ def _render(root: Path, spec: C.CaseSpec, dtype: type) -> np.ndarray:
 
 
 def _coverage_markdown(entries: list[dict]) -> str:
-    by_ref: dict[str, list[str]] = {}
+    """Every registered rule with the reject cases that break it and the other cases that check
+    it, then every spec section with its cases."""
+    reject: dict[str, list[str]] = {}
+    other: dict[str, list[str]] = {}
+    sections: dict[str, list[str]] = {}
     for e in entries:
+        for r in e.get("rules", []):
+            reject.setdefault(r, []).append(e["id"])
         for ref in e["spec"]:
-            by_ref.setdefault(ref, []).append(e["id"])
+            if not ref.startswith("RB-"):
+                sections.setdefault(ref, []).append(e["id"])
+            elif ref not in e.get("rules", []):
+                other.setdefault(ref, []).append(e["id"])
+
+    def cases(ids: list[str]) -> str:
+        return ", ".join(f"`{c}`" for c in ids) if ids else "—"
+
+    errors = [c for c, r in RULES.items() if r.severity == Severity.ERROR]
+    missing = [c for c in errors if c not in reject and c not in C.NO_REJECT_CASE]
+    covered = [c for c in errors if c in reject and c not in C.NO_REJECT_CASE]
     lines = ["# Conformance coverage", "",
-             "Generated by `python -m relight_conformance.build`: which cases check each spec section and rule.", "",
-             "| spec section or rule | cases |", "|---|---|"]
-    for ref in sorted(by_ref, key=lambda r: (not r.startswith("RB-"), r)):
-        lines.append(f"| `{ref}` | " + ", ".join(f"`{c}`" for c in by_ref[ref]) + " |")
+             "Generated by `python -m relight_conformance.build` from `relight.codes` and the cases: every rule "
+             "with the reject cases whose input breaks it (a runtime must refuse them, naming one of the case's "
+             "rules) and the other cases that check it, then every spec section with its cases.", "",
+             f"Error rules with a reject case: {len(covered)} of {len(errors)}; exempt (no bundle can break them for "
+             f"a complete runtime): {cases(list(C.NO_REJECT_CASE))}; without a case: {cases(missing)}.", "",
+             "## Rules", "", "| rule | severity | reject cases | other cases |", "|---|---|---|---|"]
+    for code, r in RULES.items():
+        if code in C.NO_REJECT_CASE:
+            rej = (f"{cases(reject[code])} accept it; " if code in reject else "") + f"exempt: {C.NO_REJECT_CASE[code]}"
+        elif code in reject:
+            rej = cases(reject[code])
+        elif r.severity != Severity.ERROR:
+            rej = f"— ({r.severity.value}: not refused)"
+        else:
+            rej = "**none**"
+        lines.append(f"| `{code}` | {r.severity.value} | {rej} | {cases(other.get(code, []))} |")
+    lines += ["", "## Spec sections", "", "| section | cases |", "|---|---|"]
+    for ref in sorted(sections):
+        lines.append(f"| `{ref}` | {cases(sections[ref])} |")
     return "\n".join(lines) + "\n"
+
+
+def staging_folders(target: str | os.PathLike) -> list[Path]:
+    """The folders builds of ``target`` leave next to it while they run: ``.NAME.new-PID-*`` (a
+    suite being built, or the old one being deleted) and ``.NAME.old-PID-*`` (the old suite set
+    aside by the two-rename fallback)."""
+    t = Path(os.path.abspath(target))
+    return sorted(p for kind in ("new", "old") for p in t.parent.glob(f".{t.name}.{kind}-*") if p.is_dir())
+
+
+def _owner_pid(folder: Path) -> int | None:
+    try:
+        return int(folder.name.rsplit(".", 1)[1].split("-")[1])
+    except (IndexError, ValueError):
+        return None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def _recover(target: Path) -> None:
+    """Undo what dead builds left: put back a suite the fallback set aside before it was replaced,
+    and delete their staging folders. Folders of live builds are left alone."""
+    stale = [p for p in staging_folders(target) if (pid := _owner_pid(p)) is not None and not _alive(pid)]
+    aside = [p for p in stale if p.name.startswith(f".{target.name}.old-")]
+    if aside and not target.exists():
+        keep = max(aside, key=lambda p: p.stat().st_mtime)
+        os.rename(keep, target)
+        stale.remove(keep)
+    for p in stale:
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically (Linux renameat2 with RENAME_EXCHANGE); False where the C library
+    or the file system cannot."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):  # a C library without renameat2 (glibc < 2.28)
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    fn.restype = ctypes.c_int
+    if fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.ENOSYS, errno.EINVAL, errno.EOPNOTSUPP):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def _swap_in(stage: Path, target: Path) -> Path | None:
+    """Make the complete suite ``stage`` the ``target``; returns the folder now holding the old
+    suite (to delete), or None when there was none."""
+    if not target.exists():
+        os.rename(stage, target)
+        return None
+    if _exchange(stage, target):
+        return stage
+    aside = stage.with_name(stage.name.replace(".new-", ".old-", 1))
+    os.rename(target, aside)
+    _checkpoint("between-renames")
+    os.rename(stage, target)
+    return aside
 
 
 def build(cases_dir: str | os.PathLike = DEFAULT_CASES_DIR, progress: bool = True,
           only: list[str] | None = None) -> dict:
     """(Re)generate the suite into ``cases_dir``; returns the manifest dict. ``only`` restricts the
-    build to the named case ids (for tests of the builder)."""
-    root = Path(cases_dir)
+    build to the named case ids (for tests of the builder). The suite is built next to
+    ``cases_dir`` and swapped in complete (module docstring)."""
     specs = [s for s in C.CASES if only is None or s.id in only]
     ids = [s.id for s in specs]
     if len(set(ids)) != len(ids):
         raise AssertionError("duplicate case ids")
-    root.mkdir(parents=True, exist_ok=True)
-    for name in _OWNED:
-        p = root / name
-        if p.is_dir():
-            shutil.rmtree(p)
-        elif p.exists():
-            p.unlink()
+    target = Path(os.path.abspath(cases_dir))
+    target.parent.mkdir(parents=True, exist_ok=True)
+    _recover(target)
+    stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.new-{os.getpid()}-", dir=target.parent))
+    try:
+        os.chmod(stage, (target.stat().st_mode & 0o7777) if target.is_dir() else 0o755)
+        manifest = _build_into(stage, specs, progress, only)
+        if target.is_dir():
+            for e in sorted(target.iterdir()):
+                if e.name not in _OWNED:
+                    (shutil.copytree if e.is_dir() else shutil.copy2)(e, stage / e.name)
+        _checkpoint("swap")
+        old = _swap_in(stage, target)
+        _checkpoint("cleanup")
+        if old is not None:
+            shutil.rmtree(old)
+    finally:
+        if stage.exists():
+            shutil.rmtree(stage, ignore_errors=True)
+    return manifest
+
+
+def _build_into(root: Path, specs: list[C.CaseSpec], progress: bool, only: list[str] | None) -> dict:
+    """Write the suite of ``specs`` into the empty folder ``root``; returns the manifest dict."""
     _write_bundles(root, {s.bundle for s in specs}, progress)
+    _checkpoint("bundles")
     _write_looks(root, set(C.LOOKS) if only is None else {s.look for s in specs})
 
     entries = []
@@ -138,6 +311,7 @@ def build(cases_dir: str | os.PathLike = DEFAULT_CASES_DIR, progress: bool = Tru
             entry["rules"] = list(spec.rules)
             # the message without this machine's path to the cases folder, so rebuilds compare equal
             entry["oracleMessage"] = _check_refused(root, spec).replace(str(root) + os.sep, "")
+            _check_validator_codes(root, spec)
         else:
             _check_valid(root, spec)
             img = _render(root, spec, np.float64)
@@ -156,6 +330,7 @@ def build(cases_dir: str | os.PathLike = DEFAULT_CASES_DIR, progress: bool = Tru
                          toleranceReason=C.TOLERANCES[spec.tolerance_reason][1],
                          float32Error=float(f"{err32:.3g}"))
         entries.append(entry)
+        _checkpoint("cases")
 
     manifest = {
         "suite": "relight-conformance",

@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 
 from relight import synthetic
+from relight.format import SPEC_VERSION
 from relight.model import BundleData, Light, Material, Surface
 
 from . import textures as tx
@@ -31,7 +32,7 @@ from .scenes import Rect, Scene, build, disc_light, disc_samples, look_at, rect_
 __all__ = [
     "CaseSpec", "BundleRecipe", "BUNDLES", "LOOKS", "LOOK_MAPS", "CASES", "GROUPS",
     "TOLERANCES", "TOL_FLOAT32", "TOL_EXACT", "TOL_GRAZING", "TOL_SHARP_LOBE", "TOL_NEAR_CONTACT",
-    "TOLERANCE_MARGIN", "REFERENCE_FLOOR", "write_look", "copy_tree",
+    "TOLERANCE_MARGIN", "REFERENCE_FLOOR", "write_look", "copy_tree", "NO_REJECT_CASE",
 ]
 
 # ----------------------------------------------------------------------------------------------
@@ -84,7 +85,9 @@ GROUPS = {
     "precision": "float and half G-buffer channels",
     "composite": "direct and delta modes on the analytic room (relight.synthetic.make_room)",
     "extremes": "numerical extremes: grazing angles, near contact, tiny/huge lights, material limits, bad texels",
-    "negative": "invalid bundles and looks: the runtime must refuse them (non-zero exit, a message, no image)",
+    "package": "a bundle packed as one .usdz, or with its files renamed by USD's tools: the same image as its directory form",
+    "negative": "invalid bundles, looks and modes, at least one per error rule: the runtime must refuse them "
+                "(non-zero exit, a refusal line naming one of the case's rules, no image)",
 }
 
 
@@ -92,7 +95,8 @@ GROUPS = {
 class CaseSpec:
     """One case. ``id`` is 'group/name'. ``expect`` is 'image' (compare with the oracle) or 'reject'.
     ``spec`` lists the spec sections ('shading.md#11-monte-carlo-estimator') and rule ids the case
-    checks; for reject cases ``rules`` are the rule ids the defect breaks."""
+    checks; for reject cases ``rules`` are every error rule the input breaks (a refusal naming any
+    one of them passes; the builder checks that the validator finds no other)."""
 
     id: str
     description: str
@@ -113,11 +117,13 @@ class CaseSpec:
 @dataclass(frozen=True)
 class BundleRecipe:
     """A bundle: ``make()`` returns BundleData written with relight.write_bundle; a negative bundle
-    names its ``base`` bundle and a ``mutate(path)`` that breaks the written copy in one way."""
+    names its ``base`` bundle and a ``mutate(path)`` that breaks the written copy in one way; a
+    ``packed`` bundle (name ending in .usdz) is its ``base`` directory packed with relight.pack."""
 
     make: Callable[[], BundleData] | None = None
     base: str | None = None
     mutate: Callable[[Path], None] | None = None
+    packed: bool = False
 
 
 # ----------------------------------------------------------------------------------------------
@@ -224,6 +230,15 @@ LOOK_MAPS: dict[str, Callable[[], bytes]] = {
     "bad_texels.exr": _bad_texels,
     "bumps8.png": _bumps8,
     "corrupt.png": _corrupt_png,
+    "palette4_normals.png": lambda: _palette_normals4(),
+    "height_gray4.png": lambda: _height_gray4(),
+    "height_gray_alpha16.png": lambda: _height_gray_alpha16(),
+    "gray_alpha8.png": lambda: _gray_alpha8(),
+    "height_byte_order.exr": lambda: _height_exr_byte_order(),
+    "height_r_over_y.exr": lambda: _height_exr_r_over_y(),
+    "height_non_finite.exr": lambda: _height_exr_non_finite(),
+    "normal_incomplete.exr": lambda: _normal_exr_incomplete(),
+    "height_uint.exr": lambda: _height_exr_uint(),
 }
 
 # ----------------------------------------------------------------------------------------------
@@ -521,7 +536,7 @@ def _edit_layer(path: Path, fn: Callable) -> None:
 
 
 def _mut_version(p: Path) -> None:
-    _edit_text(p, 'specVersion = "1.0.0"', 'specVersion = "2.0.0"')
+    _edit_text(p, f'specVersion = "{SPEC_VERSION}"', 'specVersion = "2.0.0"')
 
 
 def _mut_feature(p: Path) -> None:
@@ -547,11 +562,14 @@ def _mut_nan(p: Path) -> None:
     _edit_exr(p, "gbuffer/geometry.exr", f)
 
 
-def _mut_normals(p: Path) -> None:
-    def f(ch: dict) -> None:
-        for c in ("N.X", "N.Y", "N.Z"):
-            ch[c] = (ch[c] * 1.5).astype(ch[c].dtype)
-    _edit_exr(p, "gbuffer/geometry.exr", f)
+def _lengthen(vector: str) -> Callable[[Path], None]:
+    """A mutation scaling the stored geometry vector ``vector`` ("N" or "T") to length 1.5."""
+    def mutate(p: Path) -> None:
+        def f(ch: dict) -> None:
+            for c in (f"{vector}.X", f"{vector}.Y", f"{vector}.Z"):
+                ch[c] = (ch[c] * 1.5).astype(ch[c].dtype)
+        _edit_exr(p, "gbuffer/geometry.exr", f)
+    return mutate
 
 
 def _mut_no_camera(p: Path) -> None:
@@ -580,6 +598,453 @@ def _mut_escape(p: Path) -> None:
         d["relight"] = rl
         layer.customLayerData = d
     _edit_layer(p, f)
+
+
+def _edit_relight(path: Path, fn: Callable[[dict], None]) -> None:
+    """Edit the manifest's customLayerData ``relight`` dictionary in place."""
+    def f(layer) -> None:
+        d = dict(layer.customLayerData)
+        rl = dict(d["relight"])
+        fn(rl)
+        d["relight"] = rl
+        layer.customLayerData = d
+    _edit_layer(path, f)
+
+
+def _set_attr(path: Path, attr: str, value: object) -> None:
+    """Set the authored value of an existing attribute, e.g. '/Bundle/Lights/Key.inputs:radius'."""
+    def f(layer) -> None:
+        spec = layer.GetAttributeAtPath(attr)
+        if spec is None:
+            raise ValueError(f"no attribute {attr} in {path}")
+        spec.default = value
+    _edit_layer(path, f)
+
+
+def _get_attr(path: Path, attr: str) -> object:
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(str(path / "bundle.usda"))  # held: a spec is valid only while its layer lives
+    return layer.GetAttributeAtPath(attr).default
+
+
+def _edit_sample(p: Path, light: str, k: int, value: tuple[float, float]) -> None:
+    from pxr import Gf, Vt
+
+    attr = f"/Bundle/Lights/{light}.relight:samples"
+    s = list(_get_attr(p, attr))
+    s[k] = Gf.Vec2d(*value)
+    _set_attr(p, attr, Vt.Vec2dArray(s))
+
+
+def _first_covered(ch: dict) -> tuple[int, int]:
+    y, x = np.argwhere(ch["surface_id"] != 0)[0]
+    return int(y), int(x)
+
+
+def _mut_version_malformed(p: Path) -> None:
+    _edit_relight(p, lambda rl: rl.update(specVersion="1.0"))
+
+
+def _mut_version_old(p: Path) -> None:
+    _edit_relight(p, lambda rl: rl.update(specVersion="0.9.0"))
+
+
+def _mut_manifest_truncated(p: Path) -> None:
+    f = p / "bundle.usda"
+    s = f.read_text()
+    f.write_text(s[: len(s) // 2])
+
+
+def _mut_default_prim(p: Path) -> None:
+    def f(layer) -> None:
+        layer.defaultPrim = "Scene"
+    _edit_layer(p, f)
+
+
+def _mut_meters_per_unit(p: Path) -> None:
+    def f(layer) -> None:
+        layer.pseudoRoot.SetInfo("metersPerUnit", 0.0)
+    _edit_layer(p, f)
+
+
+def _mut_no_page_size(p: Path) -> None:
+    _edit_relight(p, lambda rl: rl.pop("pageSize"))
+
+
+def _mut_focal_zero(p: Path) -> None:
+    _set_attr(p, "/Bundle/Camera.focalLength", 0.0)
+
+
+def _mut_resolution_zero(p: Path) -> None:
+    from pxr import Gf
+
+    _edit_relight(p, lambda rl: rl.update(resolution=Gf.Vec2i(0, 6)))
+
+
+def _mut_no_lights(p: Path) -> None:
+    def f(layer) -> None:
+        lights = layer.GetPrimAtPath("/Bundle/Lights")
+        for name in list(lights.nameChildren.keys()):
+            del lights.nameChildren[name]
+    _edit_layer(p, f)
+    for pool in sorted((p / "visibility").glob("light_*.exr")):  # unreferenced now
+        pool.unlink()
+
+
+def _mut_radius_zero(p: Path) -> None:
+    """Radius 0 with every sample at the centre (inside a zero disc): only the size rule is broken."""
+    from pxr import Gf, Vt
+
+    _set_attr(p, "/Bundle/Lights/Key.inputs:radius", 0.0)
+    attr = "/Bundle/Lights/Key.relight:samples"
+    _set_attr(p, attr, Vt.Vec2dArray([Gf.Vec2d(0.0, 0.0)] * len(_get_attr(p, attr))))
+
+
+def _mut_intensity_negative(p: Path) -> None:
+    _set_attr(p, "/Bundle/Lights/Key.inputs:intensity", -1.0)
+
+
+def _mut_exposure_over(p: Path) -> None:
+    _set_attr(p, "/Bundle/Lights/Key.inputs:exposure", 65.0)  # bundle.md §6.1: exposure in [-64, 64]
+
+
+def _mut_exposure_bright(p: Path) -> None:
+    # a valid light near the RB-LIT-007 bound: (A/N) L_e = 0.95 * 4 * 2^55 / 24 = 5.7e15 <= 2^60
+    _set_attr(p, "/Bundle/Lights/Key.inputs:exposure", 55.0)
+
+
+def _mut_color_temperature(p: Path) -> None:
+    from pxr import Sdf
+
+    def f(layer) -> None:
+        a = Sdf.AttributeSpec(layer.GetPrimAtPath("/Bundle/Lights/Key"), "inputs:enableColorTemperature",
+                              Sdf.ValueTypeNames.Bool)
+        a.default = True
+    _edit_layer(p, f)
+
+
+def _mut_light_shear(p: Path) -> None:
+    from pxr import Gf
+
+    attr = "/Bundle/Lights/Key.xformOp:transform"
+    m = Gf.Matrix4d(_get_attr(p, attr))
+    m.SetRow(0, m.GetRow(0) * 2.0)  # the light's local x axis (USD row vectors) twice as long as y
+    _set_attr(p, attr, m)
+
+
+def _mut_light_index_gap(p: Path) -> None:
+    """Light indices 0 and 2; the page table channels follow, so only RB-LIT-006 is broken."""
+    _set_attr(p, "/Bundle/Lights/Strip.relight:lightIndex", 2)
+
+    def f(ch: dict) -> None:
+        for k in ("class", "page"):
+            ch[f"L002.{k}"] = ch.pop(f"L001.{k}")
+    _edit_exr(p, "visibility/page_table.exr", f)
+
+
+def _mut_no_samples(p: Path) -> None:
+    from pxr import Vt
+
+    _set_attr(p, "/Bundle/Lights/Strip.relight:samples", Vt.Vec2dArray())
+
+
+def _mut_sample_outside(p: Path) -> None:
+    _edit_sample(p, "Key", 0, (0.6, 0.0))  # radius 0.3
+
+
+def _mut_sample_nan(p: Path) -> None:
+    _edit_sample(p, "Key", 3, (math.nan, 0.1))
+
+
+def _mut_duplicate_surface_id(p: Path) -> None:
+    from pxr import Sdf
+
+    def f(layer) -> None:
+        if not Sdf.CopySpec(layer, "/Bundle/Surfaces/Floor", layer, "/Bundle/Surfaces/Floor2"):
+            raise ValueError("CopySpec failed")
+    _edit_layer(p, f)
+
+
+def _mut_undeclared_surface_id(p: Path) -> None:
+    def f(ch: dict) -> None:
+        ch["surface_id"][_first_covered(ch)] = 5  # ssGeometry = ssUV: the same subsample in both
+    _edit_exr(p, "gbuffer/geometry.exr", f)
+    _edit_exr(p, "gbuffer/uv.exr", f)
+
+
+def _mut_reflectivity(p: Path) -> None:
+    _set_attr(p, "/Bundle/Surfaces/Floor.relight:reflectivity", 1.5)
+
+
+def _mut_missing_channel(p: Path) -> None:
+    _edit_exr(p, "gbuffer/geometry.exr", lambda ch: ch.pop("T.Z"))
+
+
+def _mut_gbuffer_size(p: Path) -> None:
+    def f(ch: dict) -> None:
+        for k in ch:
+            ch[k] = ch[k][:, :-1].copy()
+    _edit_exr(p, "gbuffer/geometry.exr", f)
+
+
+def _mut_tangent_parallel(p: Path) -> None:
+    def f(ch: dict) -> None:
+        at = _first_covered(ch)
+        for a in "XYZ":
+            ch[f"T.{a}"][at] = ch[f"N.{a}"][at]
+    _edit_exr(p, "gbuffer/geometry.exr", f)
+
+
+def _mut_precision_mismatch(p: Path) -> None:
+    _edit_relight(p, lambda rl: rl.update(precision={**rl["precision"], "normal": "float"}))  # stored half
+
+
+def _mut_uv_half(p: Path) -> None:
+    """UV declared and stored as half (consistently, so only RB-GB-010 is broken)."""
+    _edit_relight(p, lambda rl: rl.update(precision={**rl["precision"], "uv": "half"}))
+
+    def f(ch: dict) -> None:
+        for c in ("UV.U", "UV.V"):
+            ch[c] = ch[c].astype(np.float16)
+    _edit_exr(p, "gbuffer/uv.exr", f)
+
+
+def _mut_page_table_channel(p: Path) -> None:
+    _edit_exr(p, "visibility/page_table.exr", lambda ch: ch.pop("L001.page"))
+
+
+def _mut_page_class(p: Path) -> None:
+    def f(ch: dict) -> None:
+        cls = ch["L000.class"]
+        y, x = np.argwhere(cls == 1)[0]  # a lit page: its page index is already 0xFFFFFFFF
+        cls[y, x] = 3
+    _edit_exr(p, "visibility/page_table.exr", f)
+
+
+def _mut_pool_words(p: Path) -> None:
+    def f(ch: dict) -> None:
+        ch["w001"] = np.zeros_like(ch["w000"])  # 24 samples need one word
+    _edit_exr(p, "visibility/light_000.exr", f)
+
+
+def _mut_mixed_pages(n: int) -> Callable[[Path], None]:
+    def mutate(p: Path) -> None:
+        _set_attr(p, "/Bundle/Lights/Key.relight:mixedPages", n)
+    return mutate
+
+
+def _mut_page_size_zero(p: Path) -> None:
+    _edit_relight(p, lambda rl: rl.update(pageSize=0))
+
+
+def _mut_beauty_nan(p: Path) -> None:
+    def f(ch: dict) -> None:
+        ch["G"][1, 2] = np.nan
+    _edit_exr(p, "beauty/beauty.exr", f)
+
+
+def _mut_no_beauty(p: Path) -> None:
+    def f(rl: dict) -> None:
+        files = dict(rl["files"])
+        del files["beauty"]
+        rl["files"] = files
+    _edit_relight(p, f)
+    shutil.rmtree(p / "beauty")
+
+
+def _mut_no_base_look(p: Path) -> None:
+    _edit_relight(p, lambda rl: rl.pop("baseLook"))
+
+
+def _mut_zip(deflate: bool) -> Callable[[Path], None]:
+    """Replace the directory copy ``p`` by a plain zip of its files named .usdz, bundle.usda first,
+    without USDZ's 64-byte alignment; ``deflate``: members deflate-compressed at level 0 (stored
+    deflate blocks, so the bytes do not depend on zlib's version)."""
+    import zipfile
+
+    def mutate(p: Path) -> None:
+        files = sorted((f.relative_to(p).as_posix() for f in p.rglob("*") if f.is_file()),
+                       key=lambda f: (f != "bundle.usda", f))
+        data = {f: (p / f).read_bytes() for f in files}
+        shutil.rmtree(p)
+        with zipfile.ZipFile(p, "w") as z:
+            for f in files:
+                info = zipfile.ZipInfo(f, date_time=(2000, 1, 1, 0, 0, 0))
+                info.compress_type = zipfile.ZIP_DEFLATED if deflate else zipfile.ZIP_STORED
+                z.writestr(info, data[f], compresslevel=0 if deflate else None)
+    return mutate
+
+
+def _mut_relocate_files(p: Path) -> None:
+    """What USD's packaging tools do to a bundle (bundle.md §2.3): UsdUtils.ModifyAssetPaths gives
+    every file named by an asset value a new name, and the files move with it. The base look's map
+    paths inside its JSON text stay as written; only baseLookMaps says where those maps now are."""
+    from pxr import Sdf, UsdUtils
+
+    layer = Sdf.Layer.FindOrOpen(str(p / "bundle.usda"))
+    moved: dict[str, str] = {}
+
+    def move(path: str) -> str:
+        moved[path] = "relocated/" + path.replace("/", "-")
+        return moved[path]
+
+    UsdUtils.ModifyAssetPaths(layer, move)
+    layer.Save()
+    (p / "relocated").mkdir()
+    for old, new in sorted(moved.items()):
+        (p / old).rename(p / new)
+    for d in sorted((d for d in p.rglob("*") if d.is_dir()), reverse=True):
+        if not any(d.iterdir()):
+            d.rmdir()
+
+
+def _mut_base_look_maps_key(p: Path) -> None:
+    """The base look binds maps/bumps8.png, but baseLookMaps names that file under another key."""
+    from pxr import Sdf
+
+    def f(rl: dict) -> None:
+        look = json.loads(rl["baseLook"])
+        look["surfaces"]["Floor"]["normalMap"] = "maps/bumps8.png"
+        rl["baseLook"] = json.dumps(look, sort_keys=True)
+        rl["baseLookMaps"] = {"maps/bumps.png": Sdf.AssetPath("maps/bumps8.png")}
+    _edit_relight(p, f)
+
+
+# ----------------------------------------------------------------------------------------------
+# Spec 1.0.1 clarifications (issue 10 §3): PNG codes, EXR channel choice, non-finite heights,
+# x = 0, /Bundle transforms, attribute value types, duplicate features, non-Scope surfaces
+
+#: gAMA 0.45455 and sRGB chunks: shading.md §6.1 says a map decoder ignores both.
+_PNG_GAMMA = tx.png_chunk(b"gAMA", (45455).to_bytes(4, "big")) + tx.png_chunk(b"sRGB", b"\0")
+
+
+def _palette_normals4() -> bytes:
+    """8x8 texels of a 4-bit palette PNG: 16 normals tilted 0.25..0.75 rad in 16 directions, with
+    tRNS alpha 0..240 and gAMA/sRGB chunks. The codes are the palette entries' RGB (§6.1)."""
+    k = np.arange(16)
+    ang, tilt = 2 * np.pi * k / 16, 0.25 + 0.5 * (k % 4) / 3
+    palette = tx.encode8(np.stack([np.sin(tilt) * np.cos(ang), np.sin(tilt) * np.sin(ang), np.cos(tilt)], -1))
+    j, i = np.mgrid[0:8, 0:8]
+    chunks = tx.png_chunk(b"PLTE", palette.tobytes()) + tx.png_chunk(b"tRNS", bytes(range(0, 256, 16))) + _PNG_GAMMA
+    return tx.png_raw_bytes((3 * i + 5 * j) % 16, 4, 3, chunks)
+
+
+def _height_gray4() -> bytes:
+    """16x16 4-bit gray heights with gAMA/sRGB chunks: Z = c / 15 (§6.1, §7)."""
+    return tx.png_raw_bytes(np.rint((tx.bump_heights(16, 2, 0.5) + 0.5) * 15).astype(np.int64), 4, 0, _PNG_GAMMA)
+
+
+def _height_gray_alpha16() -> bytes:
+    """16-bit gray + alpha, alpha varying from 0 to 65535: the height is the gray sample (§6.1, §7)."""
+    h = tx.bump_heights(16, 3, 0.5) + 0.5
+    return tx.png_raw_bytes(np.stack([np.rint(h * 65535), np.rint((1 - h) * 65535)], -1).astype(np.int64), 16, 4)
+
+
+def _gray_alpha8() -> bytes:
+    """8-bit gray + alpha: no three color samples, so not a normal map (§6, RB-LOOK-003)."""
+    return tx.png_raw_bytes(np.full((4, 4, 2), 200, np.int64), 8, 4)
+
+
+def _height_exr_byte_order() -> bytes:
+    """Height channel 'Z' (HALF): the UINT channel '1' is ignored and 'Z' (0x5A) sorts before 'a'
+    and 'y' byte-wise (§7); 'a' and 'y' hold other height fields."""
+    h = tx.bump_heights(16, 2, 1.5)
+    return tx.exr_bytes({"1": np.full(h.shape, 7, np.uint32), "Z": h.astype(np.float16),
+                         "a": (-h.T).astype(np.float32), "y": (2.0 * h[::-1]).astype(np.float32)})
+
+
+def _height_exr_r_over_y() -> bytes:
+    """Channels B, R, Y: a height map uses R (§7), not Y and not the first name."""
+    h = tx.bump_heights(16, 3, 1.0).astype(np.float32)
+    other = tx.bump_heights(16, 2, 1.5).astype(np.float32)  # another pattern (the bumps are symmetric in x, y)
+    return tx.exr_bytes({"B": -other, "R": h, "Y": other})
+
+
+def _height_exr_non_finite() -> bytes:
+    """Y heights with NaN, +Inf and -Inf texels (one on the wrap edge): each flattens its four
+    neighbours' normals, §7."""
+    h = tx.bump_heights(16, 2, 1.5).astype(np.float32)
+    h[3, 5], h[9, 12], h[12, 2], h[0, 15] = np.nan, np.inf, -np.inf, np.nan
+    return tx.exr_bytes({"Y": h})
+
+
+def _normal_exr_incomplete() -> bytes:
+    """R, G, X, Y FLOAT and a UINT B: neither R G B nor X Y Z is a complete HALF/FLOAT set (§6)."""
+    one = np.ones((4, 4), np.float32)
+    return tx.exr_bytes({"R": 0 * one, "G": 0 * one, "B": np.ones((4, 4), np.uint32), "X": 0 * one, "Y": 0 * one})
+
+
+def _height_exr_uint() -> bytes:
+    """A height map EXR whose only channel is UINT (§7: no HALF/FLOAT channel, RB-LOOK-003)."""
+    return tx.exr_bytes({"Y": np.full((4, 4), 3, np.uint32)})
+
+
+def _subsample_at_camera() -> BundleData:
+    """floor-disc with one covered geometry subsample moved to x = 0, the camera position (§11)."""
+    data = build(floor_scene())
+    cov = np.argwhere(data.geometry.surface_id != 0)
+    j, i = cov[len(cov) // 2]
+    data.geometry.P[j, i] = 0.0
+    return data
+
+
+#: /Bundle's transform for lights/bundle-prim-transform: 20° about +Y, then a translation (3, -1, 7);
+#: USD row-vector form, rows = images of local X, Y, Z and the translation.
+_BUNDLE_XFORM = "( (0.9396926207859084, 0, -0.3420201433256687, 0), (0, 1, 0, 0), " \
+                "(0.3420201433256687, 0, 0.9396926207859084, 0), (3, -1, 7, 1) )"
+
+
+def _mut_bundle_xform(p: Path) -> None:
+    _edit_text(p, 'def Xform "Bundle"\n{\n', 'def Xform "Bundle"\n{\n'
+               f"    matrix4d xformOp:transform = {_BUNDLE_XFORM}\n"
+               '    uniform token[] xformOpOrder = ["xformOp:transform"]\n\n')
+
+
+#: Light and material attributes authored with other numeric types than the tables' (bundle.md
+#: §4.3): each value is read as a number, widened to float64.
+_NUMBER_TYPES = (
+    ("color3f inputs:color = (1, 0.95, 0.85)", "double3 inputs:color = (1, 0.95, 0.85)"),
+    ("float inputs:exposure = 0", "half inputs:exposure = 0.5"),
+    ("float inputs:intensity = 4", "int inputs:intensity = 3"),
+    ("bool inputs:normalize = 0", "int inputs:normalize = 0"),
+    ("float inputs:radius = 0.3", "double inputs:radius = 0.3"),
+    ("custom double2[] relight:samples", "custom float2[] relight:samples"),
+    ("custom color3f relight:baseColor = (0.6, 0.5, 0.4)", "custom color3d relight:baseColor = (0.6, 0.5, 0.4)"),
+    ("custom float relight:r0 = 0.04", "custom double relight:r0 = 0.04"),
+    ("custom float relight:reflectivity = 0.5", "custom half relight:reflectivity = 0.75"),
+    ("custom float relight:shininess = 60", "custom int relight:shininess = 45"),
+    ("custom int relight:surfaceId = 1", "custom int64 relight:surfaceId = 1"),
+)
+
+
+def _mut_number_types(p: Path) -> None:
+    for old, new in _NUMBER_TYPES:
+        _edit_text(p, old, new)
+
+
+def _mut_duplicate_feature(p: Path) -> None:
+    _edit_text(p, '"light:disk", ', '"light:disk", "light:disk", ')
+
+
+def _mut_surface_not_scope(p: Path) -> None:
+    """An Xform child of /Bundle/Surfaces with complete surface attributes (bundle.md §7)."""
+    _edit_text(p, '    def Scope "Surfaces"\n    {\n', '    def Scope "Surfaces"\n    {\n'
+               '        def Xform "Trim"\n        {\n'
+               '            custom color3f relight:baseColor = (0.5, 0.5, 0.5)\n'
+               '            custom float relight:r0 = 0.04\n            custom float relight:reflectivity = 0.5\n'
+               '            custom float relight:shininess = 10\n            custom int relight:surfaceId = 2\n'
+               '        }\n\n')
+
+
+def _mut_radius_string(p: Path) -> None:
+    _edit_text(p, "float inputs:radius = 0.3", 'string inputs:radius = "0.3"')
+
+
+def _mut_aperture_inf(p: Path) -> None:
+    s = (p / "bundle.usda").read_text()
+    line = next(ln for ln in s.splitlines() if "float verticalAperture = " in ln)
+    _edit_text(p, line, line.split("=")[0] + "= inf")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -645,6 +1110,17 @@ BUNDLES: dict[str, BundleRecipe] = {
     "one-sample": BundleRecipe(lambda: build(floor_scene(lights=[_key_light(1)]))),
     "samples-4096": BundleRecipe(lambda: build(floor_scene(res=(4, 3), page=2, lights=[_key_light(4096)],
                                                            target=(-0.3, 0.0, -1.8), vfov=25.0))),
+    # package
+    "room.usdz": BundleRecipe(base="room", packed=True),
+    "room-relocated": BundleRecipe(base="room", mutate=_mut_relocate_files),
+    # spec 1.0.1 clarifications
+    "subsample-at-camera": BundleRecipe(_subsample_at_camera),
+    "floor-disc-bundle-xform": BundleRecipe(base="floor-disc", mutate=_mut_bundle_xform),
+    "floor-disc-number-types": BundleRecipe(base="floor-disc", mutate=_mut_number_types),
+    "neg-duplicate-feature": BundleRecipe(base="neg-base", mutate=_mut_duplicate_feature),
+    "neg-surface-not-scope": BundleRecipe(base="neg-base", mutate=_mut_surface_not_scope),
+    "neg-radius-string": BundleRecipe(base="neg-base", mutate=_mut_radius_string),
+    "neg-aperture-inf": BundleRecipe(base="neg-base", mutate=_mut_aperture_inf),
     # negative
     "neg-base": BundleRecipe(_neg_base),
     "neg-version-too-new": BundleRecipe(base="neg-base", mutate=_mut_version),
@@ -652,11 +1128,57 @@ BUNDLES: dict[str, BundleRecipe] = {
     "neg-undeclared-feature": BundleRecipe(base="neg-base", mutate=_mut_undeclared),
     "neg-page-past-pool": BundleRecipe(base="neg-base", mutate=_mut_page_past_pool),
     "neg-nan-position": BundleRecipe(base="neg-base", mutate=_mut_nan),
-    "neg-normals-not-unit": BundleRecipe(base="neg-base", mutate=_mut_normals),
+    "neg-normals-not-unit": BundleRecipe(base="neg-base", mutate=_lengthen("N")),
     "neg-no-camera": BundleRecipe(base="neg-base", mutate=_mut_no_camera),
     "neg-truncated-geometry": BundleRecipe(base="neg-base", mutate=_mut_truncate),
     "neg-missing-default-map": BundleRecipe(base="neg-base", mutate=_mut_missing_map),
     "neg-base-look-escapes": BundleRecipe(base="neg-base", mutate=_mut_escape),
+    "neg-version-malformed": BundleRecipe(base="neg-base", mutate=_mut_version_malformed),
+    "neg-version-too-old": BundleRecipe(base="neg-base", mutate=_mut_version_old),
+    "neg-manifest-truncated": BundleRecipe(base="neg-base", mutate=_mut_manifest_truncated),
+    "neg-default-prim": BundleRecipe(base="neg-base", mutate=_mut_default_prim),
+    "neg-meters-per-unit": BundleRecipe(base="neg-base", mutate=_mut_meters_per_unit),
+    "neg-no-page-size": BundleRecipe(base="neg-base", mutate=_mut_no_page_size),
+    "neg-focal-length-zero": BundleRecipe(base="neg-base", mutate=_mut_focal_zero),
+    "neg-resolution-zero": BundleRecipe(base="neg-base", mutate=_mut_resolution_zero),
+    "neg-no-lights": BundleRecipe(base="neg-base", mutate=_mut_no_lights),
+    "neg-radius-zero": BundleRecipe(base="neg-base", mutate=_mut_radius_zero),
+    "neg-intensity-negative": BundleRecipe(base="neg-base", mutate=_mut_intensity_negative),
+    "neg-exposure-over": BundleRecipe(base="neg-base", mutate=_mut_exposure_over),
+    "bright-key": BundleRecipe(base="neg-base", mutate=_mut_exposure_bright),
+    "neg-color-temperature": BundleRecipe(base="neg-base", mutate=_mut_color_temperature),
+    "neg-light-shear": BundleRecipe(base="neg-base", mutate=_mut_light_shear),
+    "neg-light-index-gap": BundleRecipe(base="neg-base", mutate=_mut_light_index_gap),
+    "neg-no-samples": BundleRecipe(base="neg-base", mutate=_mut_no_samples),
+    "neg-sample-outside": BundleRecipe(base="neg-base", mutate=_mut_sample_outside),
+    "neg-sample-nan": BundleRecipe(base="neg-base", mutate=_mut_sample_nan),
+    "neg-duplicate-surface-id": BundleRecipe(base="neg-base", mutate=_mut_duplicate_surface_id),
+    "neg-undeclared-surface-id": BundleRecipe(base="neg-base", mutate=_mut_undeclared_surface_id),
+    "neg-reflectivity-1.5": BundleRecipe(base="neg-base", mutate=_mut_reflectivity),
+    "neg-missing-channel": BundleRecipe(base="neg-base", mutate=_mut_missing_channel),
+    "neg-gbuffer-size": BundleRecipe(base="neg-base", mutate=_mut_gbuffer_size),
+    # consistent data at factors 3 and 2 (neither divides the other): only RB-GB-003 is broken
+    "neg-ss-not-dividing": BundleRecipe(lambda: build(floor_scene(res=(4, 3), ss=(3, 2), lights=[_key_light(8)]))),
+    "neg-tangents-not-unit": BundleRecipe(base="neg-base", mutate=_lengthen("T")),
+    "neg-tangent-parallel": BundleRecipe(base="neg-base", mutate=_mut_tangent_parallel),
+    "neg-precision-mismatch": BundleRecipe(base="neg-base", mutate=_mut_precision_mismatch),
+    "neg-uv-half": BundleRecipe(base="neg-base", mutate=_mut_uv_half),
+    "neg-page-table-channel": BundleRecipe(base="neg-base", mutate=_mut_page_table_channel),
+    "neg-page-class": BundleRecipe(base="neg-base", mutate=_mut_page_class),
+    "neg-pool-words": BundleRecipe(base="neg-base", mutate=_mut_pool_words),
+    "neg-pool-short": BundleRecipe(base="neg-base", mutate=_mut_mixed_pages(2)),
+    "neg-page-size-zero": BundleRecipe(base="neg-base", mutate=_mut_page_size_zero),
+    # consistent data at pageSize 1025 (one page, all lit: no pool): only RB-VIS-008 is broken
+    "neg-page-size-1025": BundleRecipe(lambda: build(floor_scene(res=(4, 3), page=1025, occluder=False,
+                                                                 lights=[_key_light(8)]))),
+    "neg-beauty-nan": BundleRecipe(base="neg-base", mutate=_mut_beauty_nan),
+    "neg-delta-no-beauty": BundleRecipe(base="neg-base", mutate=_mut_no_beauty),
+    "neg-delta-no-base-look": BundleRecipe(base="neg-base", mutate=_mut_no_base_look),
+    # 2^31 - 1 pool pages declared: 137 GB of pool, far over any reader's limit (the file has 1 page)
+    "neg-memory-limit": BundleRecipe(base="neg-base", mutate=_mut_mixed_pages(2**31 - 1)),
+    "neg-deflated.usdz": BundleRecipe(base="neg-base", mutate=_mut_zip(deflate=True)),
+    "neg-unaligned.usdz": BundleRecipe(base="neg-base", mutate=_mut_zip(deflate=False)),
+    "neg-base-look-maps-key": BundleRecipe(base="neg-base", mutate=_mut_base_look_maps_key),
 }
 
 # ----------------------------------------------------------------------------------------------
@@ -697,6 +1219,9 @@ LOOKS: dict[str, dict | str | Callable[[], dict]] = {
         "normalMap": "maps/wrap_tiny.exr", "uvTransform": {"scale": [0.5, 0.5], "offset": [-2.3, -1.6]}}}},
     "bad-texels": {"relightLook": "1.0", "surfaces": {"Wall": {
         "normalMap": "maps/bad_texels.exr", "uvTransform": {"scale": [1.5, 2.0]}}}},
+    "factors-at-bounds": {"relightLook": "1.0", "surfaces": {"Floor": {"baseColor": [4294967296.0, 0.5, 0.0]}},
+                          "lights": {"Key": {"colorMultiplier": [4294967296.0, 1.0, 0.0],
+                                             "intensityMultiplier": 4294967296.0}}},
     "shininess-0": {"relightLook": "1.0", "surfaces": {"Left": {"shininess": 0.0, "reflectivity": 1.0},
                                                         "Right": {"shininess": 0.0}}},
     "shininess-1e5": {"relightLook": "1.0", "surfaces": {"Left": {"shininess": 1e5, "reflectivity": 1.0},
@@ -714,9 +1239,33 @@ LOOKS: dict[str, dict | str | Callable[[], dict]] = {
     "room-curved": {"relightLook": "1.0", "surfaces": {
         "BackWall": {"baseColor": [0.8, 0.5, 0.3], "uvTransform": {"rotationDeg": 45.0, "scale": [2.0, 2.0]}},
         "Floor": {"heightMap": "maps/height16_rgb.png", "heightScale": 2.0}}},
+    "normal-palette4": {"relightLook": "1.0", "surfaces": {"Wall": {"normalMap": "maps/palette4_normals.png",
+                                                                     "uvTransform": {"scale": [2.0, 2.0]}}}},
+    "height-gray4": {"relightLook": "1.0", "surfaces": {"Wall": {"heightMap": "maps/height_gray4.png",
+                                                                  "heightScale": 3.0}}},
+    "height-gray-alpha16": {"relightLook": "1.0", "surfaces": {"Wall": {"heightMap": "maps/height_gray_alpha16.png",
+                                                                         "heightScale": -2.0}}},
+    "height-byte-order": {"relightLook": "1.0", "surfaces": {"Wall": {"heightMap": "maps/height_byte_order.exr",
+                                                                       "heightScale": 0.5}}},
+    "height-r-over-y": {"relightLook": "1.0", "surfaces": {"Wall": {"heightMap": "maps/height_r_over_y.exr",
+                                                                     "heightScale": 0.7}}},
+    "height-non-finite": {"relightLook": "1.0", "surfaces": {"Wall": {"heightMap": "maps/height_non_finite.exr",
+                                                                       "heightScale": 0.5}}},
     # negative looks
+    "neg-normal-gray-alpha": {"relightLook": "1.0", "surfaces": {"Floor": {"normalMap": "maps/gray_alpha8.png"}}},
+    "neg-normal-exr-incomplete": {"relightLook": "1.0", "surfaces": {"Floor": {
+        "normalMap": "maps/normal_incomplete.exr"}}},
+    "neg-height-exr-uint": {"relightLook": "1.0", "surfaces": {"Floor": {"heightMap": "maps/height_uint.exr"}}},
     "neg-not-json": '{"relightLook": "1.0", "surfaces": {"Floor": {"shininess": 10.0}',
     "neg-nan-number": '{"relightLook": "1.0", "surfaces": {"Floor": {"shininess": NaN}}}',
+    "neg-number-overflow": '{"relightLook": "1.0", "surfaces": {"Floor": {"shininess": 1e400}}}',
+    "neg-duplicate-member": '{"relightLook": "1.0", "surfaces": {"Floor": {"shininess": 10.0, "shininess": 20.0}}}',
+    "neg-version-newline": '{"relightLook": "1.0\\n"}',
+    "neg-shininess-over": {"relightLook": "1.0", "surfaces": {"Floor": {"shininess": 1000001.0}}},
+    "neg-multiplier-over": {"relightLook": "1.0", "lights": {"Key": {"intensityMultiplier": 4294967297.0}}},
+    "neg-image-overflow": {"relightLook": "1.0", "surfaces": {"Floor": {"baseColor": [4294967296.0] * 3}},
+                           "lights": {"Key": {"colorMultiplier": [4294967296.0] * 3,
+                                              "intensityMultiplier": 4294967296.0}}},
     "neg-unknown-member": {"relightLook": "1.0", "surfaces": {"Floor": {"shinyness": 10.0}}},
     "neg-unknown-surface": {"relightLook": "1.0", "surfaces": {"Ceiling": {"shininess": 10.0}}},
     "neg-missing-map": {"relightLook": "1.0", "surfaces": {"Floor": {"normalMap": "maps/does_not_exist.png"}}},
@@ -851,6 +1400,9 @@ CASES: list[CaseSpec] = [
        spec=(_S + "9-light-geometry-and-radiance", _B + "63-emission-area-and-radiance")),
     _c("extremes/huge-light", "radius 1e4 disc 50 units above the floor (256 samples)", "huge-light",
        spec=(_S + "9-light-geometry-and-radiance", _S + "11-monte-carlo-estimator")),
+    _c("extremes/factors-at-bounds", "baseColor, colorMultiplier and intensityMultiplier at their maximum 2^32 "
+       "(look.md §3-§4): pixels near 1e28, finite in float32", "floor-disc", "factors-at-bounds",
+       spec=(_K + "4-light-entries", _S + "13-composite-modes")),
     _c("extremes/shininess-0", "shininess 0 (constant D = 1/pi) on both halves", "floor-two-materials", "shininess-0",
        spec=(_BRDF, _S + "15-numerical-guidance")),
     _c("extremes/shininess-1e5", "shininess 1e5, one light sample exactly in a subsample's mirror direction "
@@ -875,6 +1427,49 @@ CASES: list[CaseSpec] = [
     _c("extremes/one-sample", "a light with 1 sample", "one-sample", spec=(_S + "11-monte-carlo-estimator", "RB-SMP-001")),
     _c("extremes/samples-4096", "a light with 4096 samples (128 visibility words)", "samples-4096",
        spec=(_B + "65-sample--bit", "RB-VIS-004", _S + "11-monte-carlo-estimator")),
+    # -- package
+    _c("package/usdz-delta", "composite/delta-look on its bundle packed as one .usdz (relight.pack): beauty, "
+       "G-buffers, visibility and the base look's map read from the archive", "room.usdz", "room-changes",
+       mode="delta", spec=(_B + "22-usdz", "RB-PKG-001", "RB-PKG-006", _S + "13-composite-modes")),
+    _c("package/relocated-delta", "composite/delta-look on its bundle after UsdUtils.ModifyAssetPaths renamed every "
+       "file (as usdzip does): the base look's map path resolves through baseLookMaps (spec 1.1)", "room-relocated",
+       "room-changes", mode="delta", spec=(_B + "23-packaging-with-usds-own-tools", _B + "42-customlayerdata--relight",
+                                           _S + "13-composite-modes")),
+    # -- spec 1.0.1 clarifications (issue 10 §3)
+    _c("maps/normal-png-palette", "normal map: a 4-bit palette PNG with tRNS alpha and gAMA/sRGB chunks (codes are "
+       "the palette's RGB; no gamma, no alpha)", "wall", "normal-palette4", spec=(_S + "61-png-codes", _S + "6-normal-maps")),
+    _c("maps/height-png-gray4", "height map: a 4-bit gray PNG with gAMA/sRGB chunks (Z = c/15)", "wall",
+       "height-gray4", spec=(_S + "61-png-codes", _S + "7-height-maps")),
+    _c("maps/height-png-gray-alpha16", "height map: a 16-bit gray+alpha PNG, alpha 0..65535 (the gray sample, "
+       "never multiplied by alpha)", "wall", "height-gray-alpha16", spec=(_S + "61-png-codes", _S + "7-height-maps")),
+    _c("maps/height-exr-byte-order", "height map EXR with channels '1' (UINT), 'Z' (HALF), 'a', 'y': 'Z' is used "
+       "(UINT ignored; byte-wise name order)", "wall", "height-byte-order", spec=(_S + "7-height-maps",)),
+    _c("maps/height-exr-r-over-y", "height map EXR with channels B, R, Y: R is used", "wall", "height-r-over-y",
+       spec=(_S + "7-height-maps",)),
+    _c("maps/height-exr-non-finite", "height map EXR with NaN, +Inf and -Inf heights: each flattens its four "
+       "neighbours", "wall", "height-non-finite", spec=(_S + "7-height-maps", _S + "15-numerical-guidance")),
+    _c("extremes/subsample-at-camera", "a covered subsample stored at x = 0 (the camera position) contributes 0",
+       "subsample-at-camera", spec=(_S + "11-monte-carlo-estimator",)),
+    _c("lights/bundle-prim-transform", "/Bundle has a transform (20° about +Y and a translation): camera and "
+       "lights both use their computed local-to-world transforms", "floor-disc-bundle-xform",
+       spec=(_B + "5-camera", _B + "43-prim-hierarchy", _B + "62-transform")),
+    _c("materials/number-types", "light inputs and material attributes authored as double, half, int, int64, "
+       "color3d/double3 and float2[] samples: read as numbers", "floor-disc-number-types",
+       spec=(_B + "43-prim-hierarchy", _B + "7-surfaces", _B + "61-prims-and-attributes")),
+    _neg("negative/duplicate-feature", "features lists 'light:disk' twice", "neg-duplicate-feature",
+         ("RB-MAN-003",), spec=(_B + "11-features",)),
+    _neg("negative/surface-not-scope", "an Xform child of /Bundle/Surfaces with complete surface attributes",
+         "neg-surface-not-scope", ("RB-SRF-001",), spec=(_B + "7-surfaces",)),
+    _neg("negative/light-radius-string", "a DiskLight's inputs:radius authored as the string \"0.3\"",
+         "neg-radius-string", ("RB-MAN-003", "RB-LIT-002"), spec=(_B + "43-prim-hierarchy",)),
+    _neg("negative/camera-aperture-inf", "the camera's verticalAperture is inf (focalLength and horizontalAperture "
+         "fine)", "neg-aperture-inf", ("RB-CAM-002",), spec=(_B + "5-camera",)),
+    _neg("negative/normal-map-gray-alpha", "the look binds an 8-bit gray+alpha PNG as a normal map", "floor-disc",
+         ("RB-LOOK-003",), look="neg-normal-gray-alpha", spec=(_S + "6-normal-maps",)),
+    _neg("negative/normal-map-exr-incomplete", "the look binds an EXR normal map with FLOAT R G X Y and a UINT B",
+         "floor-disc", ("RB-LOOK-003",), look="neg-normal-exr-incomplete", spec=(_S + "6-normal-maps",)),
+    _neg("negative/height-map-exr-uint", "the look binds an EXR height map whose only channel is UINT",
+         "floor-disc", ("RB-LOOK-003",), look="neg-height-exr-uint", spec=(_S + "7-height-maps",)),
     # -- negative
     _neg("negative/look-not-json", "the look file is not valid JSON", "floor-disc", ("RB-LOOK-001",),
          look="neg-not-json"),
@@ -882,6 +1477,18 @@ CASES: list[CaseSpec] = [
          look="neg-unknown-member"),
     _neg("negative/look-nan-number", "shininess written as the non-JSON literal NaN (RFC 8259 has no NaN)",
          "floor-disc", ("RB-LOOK-001",), look="neg-nan-number", spec=(_K + "1-encoding",)),
+    _neg("negative/look-number-overflow", "shininess written as 1e400, beyond float64 (look.md §1)", "floor-disc",
+         ("RB-LOOK-001",), look="neg-number-overflow", spec=(_K + "1-encoding",)),
+    _neg("negative/look-duplicate-member", "a surface entry naming shininess twice (look.md §1)", "floor-disc",
+         ("RB-LOOK-005",), look="neg-duplicate-member", spec=(_K + "1-encoding",)),
+    _neg("negative/look-version-newline", "relightLook is \"1.0\" plus a newline: ECMA-262 $ matches only at the end",
+         "floor-disc", ("RB-LOOK-001",), look="neg-version-newline", spec=(_K + "1-encoding",)),
+    _neg("negative/look-shininess-over", "shininess 1000001, just above the maximum 1e6 (look.md §3)", "floor-disc",
+         ("RB-LOOK-001",), look="neg-shininess-over"),
+    _neg("negative/look-multiplier-over", "intensityMultiplier 2^32 + 1, just above the maximum (look.md §4)",
+         "neg-base", ("RB-LOOK-001",), look="neg-multiplier-over"),
+    _neg("negative/image-overflow", "every factor at its maximum (exposure 55, baseColor and both multipliers 2^32): "
+         "the image exceeds float32 (shading.md §12)", "bright-key", ("RB-SHD-001",), look="neg-image-overflow"),
     _neg("negative/look-unknown-surface", "the look names a surface the bundle does not declare", "floor-disc",
          ("RB-LOOK-002",), look="neg-unknown-surface"),
     _neg("negative/look-missing-map", "the look binds a normal map file that does not exist", "floor-disc",
@@ -890,11 +1497,12 @@ CASES: list[CaseSpec] = [
          look="neg-corrupt-map"),
     _neg("negative/look-both-maps", "the effective material binds a normal map (look) and a height map (default)",
          "wall-height8", ("RB-LOOK-004",), look="neg-both-maps"),
-    _neg("negative/delta-without-beauty", "delta mode on a bundle without composite:delta", "floor-disc",
-         ("RB-BTY-002",), mode="delta", spec=(_S + "13-composite-modes",)),
+    _neg("negative/delta-not-declared", "delta mode on a bundle that does not declare composite:delta",
+         "floor-disc", ("RB-BTY-003",), mode="delta", spec=(_S + "13-composite-modes",)),
     _neg("negative/version-too-new", "specVersion 2.0.0", "neg-version-too-new", ("RB-VER-002",),
          spec=("README.md#3-versioning",)),
-    _neg("negative/unknown-feature", "features lists 'light:sphere'", "neg-unknown-feature", ("RB-FEA-001",),
+    _neg("negative/unknown-feature", "features lists 'light:sphere'", "neg-unknown-feature",
+         ("RB-FEA-001", "RB-FEA-002"),
          spec=(_B + "11-features", "README.md#3-versioning")),
     _neg("negative/undeclared-feature", "a RectLight without 'light:rect' in features", "neg-undeclared-feature",
          ("RB-FEA-003",), spec=(_B + "11-features",)),
@@ -908,7 +1516,91 @@ CASES: list[CaseSpec] = [
          ("RB-PKG-002", "RB-LOOK-003")),
     _neg("negative/base-look-escapes", "delta mode; the base look's map path '../outside.png' leaves the bundle",
          "neg-base-look-escapes", ("RB-PKG-003",), mode="delta", spec=(_B + "3-asset-paths", _K + "6-paths")),
+    # one case per error rule (neg-base with one defect; ``rules`` lists every error rule the input breaks)
+    _neg("negative/version-malformed", "specVersion '1.0' (not MAJOR.MINOR.PATCH)", "neg-version-malformed",
+         ("RB-VER-001",)),
+    _neg("negative/version-too-old", "specVersion 0.9.0 (major older than 1)", "neg-version-too-old",
+         ("RB-VER-002",)),
+    _neg("negative/manifest-truncated", "bundle.usda cut in half: USD cannot open it", "neg-manifest-truncated",
+         ("RB-PKG-001",)),
+    _neg("negative/default-prim", "defaultPrim 'Scene' (no such prim; /Bundle exists)", "neg-default-prim",
+         ("RB-MAN-001",)),
+    _neg("negative/meters-per-unit-zero", "stage metadata metersPerUnit = 0", "neg-meters-per-unit",
+         ("RB-MAN-002",)),
+    _neg("negative/page-size-missing", "customLayerData relight has no pageSize", "neg-no-page-size",
+         ("RB-MAN-003",)),
+    _neg("negative/focal-length-zero", "camera focalLength 0", "neg-focal-length-zero", ("RB-CAM-002",)),
+    _neg("negative/resolution-zero", "resolution (0, 6); the parts keep their 8 x 6 sizes, so they no longer match it",
+         "neg-resolution-zero", ("RB-CAM-003", "RB-GB-002", "RB-VIS-001", "RB-BTY-001")),
+    _neg("negative/no-lights", "/Bundle/Lights is empty (page table channels and no pools left over)",
+         "neg-no-lights", ("RB-LIT-001",)),
+    _neg("negative/light-radius-zero", "a DiskLight of radius 0 (its samples all at its centre)",
+         "neg-radius-zero", ("RB-LIT-002",)),
+    _neg("negative/light-intensity-negative", "a light intensity of -1", "neg-intensity-negative", ("RB-LIT-003",)),
+    _neg("negative/light-exposure-over", "a light exposure of 65 stops, above the range [-64, 64]",
+         "neg-exposure-over", ("RB-LIT-007",)),
+    _neg("negative/light-color-temperature", "a DiskLight with inputs:enableColorTemperature = true",
+         "neg-color-temperature", ("RB-LIT-004",)),
+    _neg("negative/light-shear", "a light transform scaling its local x axis by 2 (not a similarity)",
+         "neg-light-shear", ("RB-LIT-005",)),
+    _neg("negative/light-index-gap", "light indices 0 and 2 (page table channels L000, L002)",
+         "neg-light-index-gap", ("RB-LIT-006",)),
+    _neg("negative/no-samples", "a light with an empty relight:samples (its pool still has one word channel)",
+         "neg-no-samples", ("RB-SMP-001", "RB-VIS-004")),
+    _neg("negative/sample-outside", "a DiskLight sample at (0.6, 0) with radius 0.3", "neg-sample-outside",
+         ("RB-SMP-002",)),
+    _neg("negative/sample-nan", "a light sample (NaN, 0.1)", "neg-sample-nan", ("RB-SMP-003",)),
+    _neg("negative/duplicate-surface-id", "two surfaces declare surfaceId 1", "neg-duplicate-surface-id",
+         ("RB-SRF-001",)),
+    _neg("negative/undeclared-surface-id", "surface_id 5 (undeclared) at one subsample of both G-buffers",
+         "neg-undeclared-surface-id", ("RB-SRF-002",)),
+    _neg("negative/reflectivity-out-of-range", "a default material with reflectivity 1.5", "neg-reflectivity-1.5",
+         ("RB-SRF-004",)),
+    _neg("negative/gbuffer-missing-channel", "geometry.exr without channel T.Z", "neg-missing-channel",
+         ("RB-GB-001",)),
+    _neg("negative/gbuffer-wrong-size", "geometry.exr one column narrower than resolution x ssGeometry",
+         "neg-gbuffer-size", ("RB-GB-002",)),
+    _neg("negative/ss-not-dividing", "ssGeometry 3, ssUV 2 (the smaller does not divide the larger), data "
+         "consistent with them", "neg-ss-not-dividing", ("RB-GB-003",)),
+    _neg("negative/tangents-not-unit", "stored tangents of length 1.5", "neg-tangents-not-unit", ("RB-GB-006",)),
+    _neg("negative/tangent-parallel", "a covered subsample whose tangent equals its normal", "neg-tangent-parallel",
+         ("RB-GB-007",)),
+    _neg("negative/precision-mismatch", "precision.normal 'float', N stored as HALF", "neg-precision-mismatch",
+         ("RB-GB-008",)),
+    _neg("negative/uv-half", "UV declared and stored as HALF", "neg-uv-half", ("RB-GB-010",)),
+    _neg("negative/page-table-missing-channel", "the page table lacks L001.page", "neg-page-table-channel",
+         ("RB-VIS-001",)),
+    _neg("negative/page-class-invalid", "a page of class 3", "neg-page-class", ("RB-VIS-002",)),
+    _neg("negative/pool-extra-word", "a 24-sample light's pool with word channels w000 and w001",
+         "neg-pool-words", ("RB-VIS-004",)),
+    _neg("negative/pool-too-short", "mixedPages 2, the pool holds 1 page", "neg-pool-short", ("RB-VIS-005",)),
+    _neg("negative/page-size-zero", "pageSize 0 (page table and pools then have no defined size)",
+         "neg-page-size-zero", ("RB-VIS-008", "RB-VIS-001", "RB-VIS-005")),
+    _neg("negative/page-size-1025", "pageSize 1025, data consistent with it (one lit page, no pool)",
+         "neg-page-size-1025", ("RB-VIS-008",)),
+    _neg("negative/beauty-nan", "delta mode; a NaN in the beauty", "neg-beauty-nan", ("RB-BTY-001",), mode="delta"),
+    _neg("negative/delta-no-beauty", "delta mode; composite:delta declared, no beauty image", "neg-delta-no-beauty",
+         ("RB-BTY-002",), mode="delta"),
+    _neg("negative/delta-no-base-look", "delta mode; composite:delta declared, no base look",
+         "neg-delta-no-base-look", ("RB-BTY-002",), mode="delta"),
+    _neg("negative/memory-limit", "mixedPages 2^31 - 1 (137 GB of pool declared, one page stored)",
+         "neg-memory-limit", ("RB-MEM-001", "RB-VIS-005")),
+    _neg("negative/usdz-deflated", "neg-base as a .usdz whose members are deflate-compressed", "neg-deflated.usdz",
+         ("RB-PKG-006", "RB-PKG-001")),
+    _neg("negative/usdz-unaligned", "neg-base as a .usdz of stored members not aligned to 64 bytes",
+         "neg-unaligned.usdz", ("RB-PKG-006",)),
+    _neg("negative/base-look-maps-key", "the base look binds maps/bumps8.png; baseLookMaps has only the key "
+         "maps/bumps.png (spec 1.1)", "neg-base-look-maps-key", ("RB-PKG-007",)),
 ]
+
+
+#: Error rules without a reject case of their own, each with why no bundle can break it for a
+#: complete runtime (one that implements every feature of this spec version). Everything else in
+#: the registry with severity error has a case (tests/test_conformance_cases.py checks both ways).
+NO_REJECT_CASE: dict[str, str] = {
+    "RB-FEA-002": "a runtime that lacks a known feature breaks it, not a bundle: a complete runtime implements "
+                  "every feature, and a feature no runtime knows is RB-FEA-001",
+}
 
 
 def write_look(path: Path, look: dict | str | Callable[[], dict]) -> None:

@@ -10,8 +10,12 @@ __all__ = ["add_commands"]
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
+    from relight.files import check_output
+
     from .runner import run_suite
 
+    if a.report:
+        check_output(a.report, "--report", kind="dir")
     suite = run_suite(a.runtime, a.cases, a.filter, a.report, jobs=a.jobs, timeout=a.timeout, progress=True)
     print()
     for g, (p, t) in suite.by_group().items():

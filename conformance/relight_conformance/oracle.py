@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 import os
 import tempfile
-import json
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,6 +26,8 @@ import OpenImageIO as oiio
 
 from relight.errors import Location, RelightError
 from relight.exrio import ExrFormatError, parse_header, read_channels
+from relight.jsontext import LookTextError, parse_look_text
+from relight.limits import MAX_LOOK_BYTES, MAX_MAP_FILE_BYTES, FileTooLarge, check_finite_image, read_regular_file
 from relight.look import check_look
 from relight.manifest import asset_path_problem
 from relight.maps import MapError
@@ -187,34 +188,36 @@ def normalize_texels(v: np.ndarray) -> np.ndarray:
 def height_texel_normals(Z: np.ndarray, k: float) -> np.ndarray:
     """§7: per-texel normals of a height field Z [Ht, Wt] (row 0 = top) by central differences with
     wrap: dZ/dx = (Z(i+1, j) - Z(i-1, j))/2, dZ/dy = (Z(i, j-1) - Z(i, j+1))/2,
-    t = normalize(-k dZ/dx, -k dZ/dy, 1)."""
+    t = normalize(-k dZ/dx, -k dZ/dy, 1); a t with a non-finite component is (0, 0, 1)."""
     Z = np.asarray(Z, dtype=np.float64)
     Ht, Wt = Z.shape
     out = np.empty((Ht, Wt, 3))
-    for j in range(Ht):
-        for i in range(Wt):
-            dzdx = (Z[j, (i + 1) % Wt] - Z[j, (i - 1) % Wt]) / 2.0
-            dzdy = (Z[(j - 1) % Ht, i] - Z[(j + 1) % Ht, i]) / 2.0
-            out[j, i] = (-k * dzdx, -k * dzdy, 1.0)
+    with np.errstate(invalid="ignore", over="ignore"):  # a non-finite neighbour: t_ij = (0, 0, 1) below
+        for j in range(Ht):
+            for i in range(Wt):
+                dzdx = (Z[j, (i + 1) % Wt] - Z[j, (i - 1) % Wt]) / 2.0
+                dzdy = (Z[(j - 1) % Ht, i] - Z[(j + 1) % Ht, i]) / 2.0
+                out[j, i] = (-k * dzdx, -k * dzdy, 1.0)
     return normalize_texels(out)
 
 
 def _exr_map_channels(data: bytes, name: str) -> dict[str, np.ndarray]:
+    """§6, §7: the HALF and FLOAT channels of a map EXR, widened; UINT channels are ignored."""
     try:
         hdr = parse_header(data)
         ch = read_channels(data, hdr)
     except ExrFormatError as e:
         raise MapError(f"{name}: {e}") from e
-    for c, t in hdr.channels.items():
-        if t not in ("half", "float"):
-            raise MapError(f"{name}: channel {c!r} is {t}; map channels must be HALF or FLOAT")
-    return {c: a.astype(np.float64) for c, a in ch.items()}
+    return {c: ch[c].astype(np.float64) for c, t in hdr.channels.items() if t in ("half", "float")}
 
 
 def read_png(data: bytes, name: str) -> np.ndarray:
-    """PNG bytes -> its stored codes, uint8 or uint16 [H, W, C]. Color is returned as stored: PNG
-    alpha is unassociated and §6 ignores it, so it must not be multiplied into the color (which
-    OpenImageIO does by default)."""
+    """PNG bytes -> its stored codes (§6.1), uint8 or uint16 [H, W, C]. Color is returned as stored:
+    PNG alpha is unassociated and §6 ignores it, so it must not be multiplied into the color (which
+    OpenImageIO does by default). OpenImageIO applies no gamma, ICC or sBIT conversion, keeps 16
+    bits, expands a palette to its 8-bit RGB entries (plus alpha from tRNS) and scales 1/2/4-bit
+    gray by 255 / (2^b - 1), exactly as §6.1 defines the codes (sdk_python/tests/test_maps.py checks
+    this on hand-encoded PNGs)."""
     fd, path = tempfile.mkstemp(suffix=".png")
     try:
         with os.fdopen(fd, "wb") as f:
@@ -248,11 +251,13 @@ def map_texels(data: bytes, name: str, kind: str, height_scale: float = 1.0) -> 
         if kind == "normal":
             names = next((n for n in (("R", "G", "B"), ("X", "Y", "Z")) if all(c in ch for c in n)), None)
             if names is None:
-                raise MapError(f"{name}: a normal map EXR needs channels R G B or X Y Z, has {sorted(ch)}")
+                raise MapError(f"{name}: a normal map EXR needs HALF/FLOAT channels R G B or X Y Z, has {sorted(ch)}")
             return normalize_texels(np.stack([ch[c] for c in names], axis=-1))
-        pick = "Y" if "Y" in ch else "R" if "R" in ch else (next(iter(ch)) if len(ch) == 1 else None)
-        if pick is None:
-            raise MapError(f"{name}: a height map EXR needs channel Y, R or a single channel, has {sorted(ch)}")
+        if not ch:
+            raise MapError(f"{name}: a height map EXR needs a HALF or FLOAT channel")
+        # §7: R, else Y, else the first name in byte-wise order (exrio decodes names as latin-1, so
+        # code point order is byte order)
+        pick = "R" if "R" in ch else "Y" if "Y" in ch else sorted(ch)[0]
         return height_texel_normals(ch[pick], height_scale)
     if ext != ".png":
         raise MapError(f"{name}: unsupported map type {ext!r}; use PNG (8/16-bit) or EXR")
@@ -450,6 +455,8 @@ def shade_subsample(x: np.ndarray, N: np.ndarray, T: np.ndarray, uv: np.ndarray,
     if mat.texels is not None:
         m = tex_bilinear(mat.texels, uv_transform(uv, mat.uv_scale, mat.theta, mat.uv_offset))
         n = perturbed_normal(Nh, Tp, B, m, mat.theta)
+    if not x.any():
+        return np.zeros(3, dtype=x.dtype)  # §11: x = 0 (the camera position) has no w_o; L_o = 0
     wo = _normalize(-x)
     per_light = [light_contribution(x, n, Nh, wo, mat, L, V) for L, V in lights if V is not None]
     if not per_light:
@@ -492,26 +499,28 @@ class EffectiveLook:
     lights: dict[str, tuple[tuple[float, float, float], float]] = field(default_factory=dict)
 
 
-def _no_constant(name: str) -> float:
-    raise ValueError(f"{name} is not a JSON number (RFC 8259 has no NaN or Infinity)")
-
-
 def read_look(path: str) -> dict:
-    """Parse a look file as RFC 8259 JSON (no NaN/Infinity literals); RB-LOOK-001 otherwise."""
+    """Parse a look file by look.md §1 (RFC 8259 with no NaN/Infinity, numbers inside float64, no
+    duplicate member names, nesting and size limits; relight.jsontext): RB-LOOK-001 or
+    RB-LOOK-005 otherwise."""
     try:
-        with open(path, encoding="utf-8") as f:
-            return json.loads(f.read(), parse_constant=_no_constant)
+        return parse_look_text(read_regular_file(path, MAX_LOOK_BYTES))
     except FileNotFoundError:
         raise RelightError("RB-LOOK-001", Location(file=path), pointer="/", detail="file not found") from None
-    except (ValueError, UnicodeDecodeError) as e:
-        raise RelightError("RB-LOOK-001", Location(file=path), pointer="/", detail=f"not JSON: {e}") from None
+    except FileTooLarge as e:
+        raise RelightError("RB-LOOK-005", Location(file=path), pointer="/", detail=f"the file is {e.strerror}") from None
+    except OSError as e:
+        raise RelightError("RB-LOOK-001", Location(file=path), pointer="/", detail=f"cannot be read: {e}") from None
+    except LookTextError as e:
+        raise RelightError(e.code, Location(file=path, pointer=e.pointer), pointer=e.pointer, detail=e.detail) from None
 
 
 def resolve_look_doc(doc: object, man: Manifest, base_dir: str | None, where: str) -> EffectiveLook:
     """look.md §5: each member present in a surface entry replaces the default; normalMap and
     heightMap merge independently (null removes a binding); uvTransform replaces the identity as a
     whole. ``base_dir`` is the look file's folder, or None for the base look (bundle-root-relative
-    paths that must stay inside the bundle, RB-PKG-003)."""
+    paths that must stay inside the bundle, RB-PKG-003, each naming its file through the manifest's
+    baseLookMaps when the bundle has it, bundle.md §4.2)."""
     found = check_look(doc, man, where)
     if found:
         raise RelightError.from_finding(found[0])
@@ -532,7 +541,11 @@ def resolve_look_doc(doc: object, man: Manifest, base_dir: str | None, where: st
             elif base_dir is None:
                 if asset_path_problem(p):
                     raise RelightError("RB-PKG-003", Location(file=where, pointer=f"/surfaces/{s.name}/{key}"), path=p)
-                bind[key] = MapBinding(p, True)
+                maps = man.base_look_maps
+                if maps is not None and p not in maps:
+                    raise RelightError("RB-PKG-007", Location(file=where, pointer=f"/surfaces/{s.name}/{key}"),
+                                       detail=f"no entry for the base look's map path {p!r}")
+                bind[key] = MapBinding(p if maps is None else maps[p], True)
             else:
                 bind[key] = MapBinding(os.path.join(base_dir, p), False)
         if bind["normalMap"] and bind["heightMap"]:
@@ -567,11 +580,14 @@ def load_look_file(path: str, man: Manifest) -> EffectiveLook:
 
 
 def _map_bytes(bundle: Bundle, b: MapBinding) -> bytes:
+    """bundle.md §12: a regular file within MAX_MAP_FILE_BYTES (RB-MEM-001 above, RB-LOOK-003 for
+    a device or FIFO), checked before reading."""
     try:
         if b.in_bundle:
             return bundle.read_file(b.path)
-        with open(b.path, "rb") as f:
-            return f.read()
+        return read_regular_file(b.path, MAX_MAP_FILE_BYTES)
+    except FileTooLarge as e:
+        raise RelightError("RB-MEM-001", Location(file=b.path), what=f"map {b.path}", need=e.size, limit=e.limit) from e
     except OSError as e:
         raise RelightError("RB-LOOK-003", Location(file=b.path), path=b.path, detail=f"cannot read: {e}") from e
 
@@ -595,7 +611,7 @@ def effective_materials(bundle: Bundle, look: EffectiveLook, dtype: type = np.fl
         out[s.surface_id] = ShadingMaterial(
             rho=np.asarray(e.base_color, dtype=dtype), r=scalar(e.reflectivity), R0=scalar(e.r0),
             s=scalar(e.shininess), texels=None if texels is None else texels.astype(dtype),
-            uv_scale=np.asarray(e.uv_scale, dtype=dtype), theta=scalar(e.uv_rotation_deg * math.pi / 180.0),
+            uv_scale=np.asarray(e.uv_scale, dtype=dtype), theta=scalar(math.fmod(e.uv_rotation_deg, 360.0) * math.pi / 180.0),
             uv_offset=np.asarray(e.uv_offset, dtype=dtype),
         )
     return out
@@ -657,9 +673,12 @@ def render(bundle: Bundle, look: EffectiveLook, mode: str, dtype: type = np.floa
     inp = inputs if inputs is not None else load_inputs(bundle, dtype)
     d_look = direct_image(inp, effective_materials(bundle, look, dtype), _lights_under(inp, look))
     if mode == "direct":
+        check_finite_image(d_look)  # shading.md §12, RB-SHD-001: no pixel beyond float32
         return d_look
     base = base_look(bundle)
     if inp.beauty is None:
         raise ValueError(f"{bundle.path}: delta mode needs a beauty image")
     d_base = direct_image(inp, effective_materials(bundle, base, dtype), _lights_under(inp, base))
-    return inp.beauty + (d_look - d_base)
+    img = inp.beauty + (d_look - d_base)
+    check_finite_image(img)
+    return img

@@ -3,15 +3,23 @@
     python -m relight_conformance.oracle_runtime BUNDLE --look LOOK.json --mode direct|delta -o OUT.exr
 
 It refuses every bundle the validator finds an error in (a reader MUST refuse an invalid bundle,
-spec/README.md §2.1), every invalid look, and delta mode on a bundle without composite:delta; it
-then renders with the float64 oracle and writes a FLOAT EXR (R, G, B) atomically, so a refusal or a
-failure never leaves an output file. It is slow (pure numpy, one subsample at a time) and meant for
-the conformance suite's tiny cases, not for production images.
+spec/README.md §2.1), every invalid look, and delta mode on a bundle without composite:delta
+(RB-BTY-003); it then renders with the float64 oracle and writes a FLOAT EXR (R, G, B) atomically,
+so a refusal or a failure never leaves an output file. BUNDLE is a directory or a ``.usdz``.
+
+A refusal exits 1 with the refusal line ``RB-XXX-NNN: python -m relight_conformance.oracle_runtime:
+LOCATION: MESSAGE`` on stderr (for an invalid bundle: the validator's first error, the codes of
+the others appended); any other failure (a bad argument, an unreadable path) exits 1 with a
+message that does not start with a rule id.
+
+It is slow (pure numpy, one subsample at a time) and meant for the conformance suite's tiny cases,
+not for production images.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import tempfile
@@ -19,7 +27,7 @@ import tempfile
 import numpy as np
 
 from relight import FEATURES, open_bundle, require_features, validate
-from relight.errors import RelightError
+from relight.errors import Location, RelightError
 from relight.imageio import write_exr_rgb
 from relight.reader import Bundle
 
@@ -38,9 +46,7 @@ def check_bundle(path: str) -> None:
         first = rep.errors[0]
         more = "" if len(rep.errors) == 1 else f" (and {len(rep.errors) - 1} more error(s): " + \
             ", ".join(sorted({f.code for f in rep.errors[1:]})) + ")"
-        err = RelightError.from_finding(first)
-        err.args = (str(first) + more,)
-        raise err
+        raise RelightError.from_finding(dataclasses.replace(first, message=first.message + more))
 
 
 def run(bundle_path: str, look_path: str, mode: str) -> np.ndarray:
@@ -51,6 +57,9 @@ def run(bundle_path: str, look_path: str, mode: str) -> np.ndarray:
     bundle: Bundle = open_bundle(bundle_path)
     require_features(bundle.manifest, FEATURES, RUNTIME_NAME)
     check_bundle(bundle_path)
+    if mode == "delta" and "composite:delta" not in bundle.manifest.features:
+        raise RelightError("RB-BTY-003", Location(file="bundle.usda", pointer="/customLayerData/relight/features"),
+                           detail=f"it declares {sorted(bundle.manifest.features)}")
     look = oracle.load_look_file(look_path, bundle.manifest)
     img = oracle.render(bundle, look, mode)
     if not np.isfinite(img).all():
@@ -83,7 +92,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         img = run(a.bundle, a.look, a.mode)
         write_atomic(a.output, img)
-    except (RelightError, ValueError, OSError) as e:
+    except RelightError as e:
+        print(e.refusal_line(_PROG), file=sys.stderr)
+        return 1
+    except (ValueError, OSError) as e:
         print(f"{_PROG}: {e}", file=sys.stderr)
         return 1
     return 0

@@ -5,6 +5,9 @@ Display: expected and actual are shown with the same scale, radiance / max(peak 
 clamped and sRGB-encoded (relight.imageio.to_srgb8). The difference image shows, per pixel, the
 largest channel error in units of the case's tolerance: black = 0, gray = up to the tolerance,
 red = above it (for a tolerance of 0, any difference is red).
+
+Reject cases list the rule ids the case accepts (the error rules its input breaks) and the rule id
+the runtime's refusal line gave (conformance/README.md, the runtime protocol).
 """
 
 from __future__ import annotations
@@ -67,6 +70,13 @@ def _error(res: CaseResult) -> str:
     return "" if c is None else f"{c.error:.3g}"
 
 
+def _given(res: CaseResult) -> str:
+    """The rule id the runtime refused with, or why there is none."""
+    if res.refused_with:
+        return res.refused_with
+    return "(accepted)" if res.returncode == 0 else "(none)"
+
+
 def _markdown(suite: SuiteResult) -> str:
     n_pass = sum(r.passed for r in suite.results)
     lines = ["# Relight conformance report", "",
@@ -84,6 +94,13 @@ def _markdown(suite: SuiteResult) -> str:
         lines += ["", "## Failures", ""]
         for r in fails:
             lines.append(f"- **{r.case.id}** — {r.reason}" + (f" (largest error at pixel {_where(r)})" if _where(r) else ""))
+    rejects = [r for r in suite.results if r.case.expect == "reject"]
+    if rejects:
+        lines += ["", "## Refusals", "", "A reject case passes when the runtime's refusal line names one of the "
+                  "rule ids the case accepts.", "", "| case | accepts | refused with | result |", "|---|---|---|---|"]
+        for r in rejects:
+            lines.append(f"| {r.case.id} | {', '.join(r.case.rules)} | {_given(r)} | "
+                         f"{'pass' if r.passed else '**FAIL**'} |")
     lines += ["", "## All cases", "", "| case | result | error | tolerance | where | time (s) | details |",
               "|---|---|---|---|---|---|---|"]
     for r in suite.results:
@@ -136,8 +153,8 @@ def _html(suite: SuiteResult, images: dict[str, dict[str, str] | None]) -> str:
             info.append(f"<div>tolerance {r.case.tolerance:g}" + (f", largest error at {e(_where(r))}" if _where(r)
                                                                    else "") + "</div>")
         else:
-            info.append(f"<div>must be refused: {e(', '.join(r.case.rules))}"
-                        f"{' (message names it)' if r.named_rules else ''}</div>")
+            info.append(f"<div>must be refused with one of: {e(', '.join(r.case.rules))}; "
+                        f"refused with: <b>{e(_given(r))}</b></div>")
         info.append(f"<div class='desc'>checks: {e(', '.join(r.case.spec))}</div>")
         if not r.passed and r.stderr.strip():
             info.append(f"<pre>{e(r.stderr.strip()[-2000:])}</pre>")
@@ -170,6 +187,8 @@ def write_report(suite: SuiteResult, out: Path) -> Path:
                    "pixel": None if r.comparison is None or r.comparison.pixel is None else list(r.comparison.pixel),
                    "channel": None if r.comparison is None else r.comparison.channel,
                    "tolerance": r.case.tolerance if r.case.expect == "image" else None,
+                   "accepts": list(r.case.rules) if r.case.expect == "reject" else None,
+                   "refusedWith": r.refused_with,
                    "returncode": r.returncode, "seconds": round(r.seconds, 3)} for r in suite.results],
     }
     (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")

@@ -11,7 +11,11 @@ timeout, and judges the outcome:
   (HALF or FLOAT) of the bundle's resolution, every value finite, and the metric
   (:mod:`relight_conformance.metric`) within the case's tolerance;
 - a reject case passes when the command exits non-zero by itself (not killed by a signal, not
-  timed out), prints a message on stderr that is not a Python traceback, and writes no output file.
+  timed out), writes no output file, prints no Python traceback, and its **refusal line** (the first
+  stderr line matching :data:`REFUSAL_LINE`, ``RB-XXX-NNN: ...``) names one of the rule ids the case
+  accepts (the error rules its input breaks).
+
+BUNDLE is the case's bundle directory or ``.usdz`` file, as its manifest entry names it.
 
 Cases run in parallel (``jobs`` processes at a time).
 """
@@ -21,6 +25,7 @@ from __future__ import annotations
 import fnmatch
 import json
 import os
+import re
 import shlex
 import signal
 import subprocess
@@ -39,7 +44,7 @@ from .metric import Comparison, compare
 
 __all__ = [
     "Case", "CaseResult", "SuiteResult", "load_cases", "select", "run_case", "run_suite", "read_rgb_exr",
-    "DEFAULT_TIMEOUT_S", "DEFAULT_JOBS",
+    "refused_with", "REFUSAL_LINE", "DEFAULT_TIMEOUT_S", "DEFAULT_JOBS",
 ]
 
 #: Per-case limit. Measured on this project's 2-core machine: the oracle runtime takes ~1 s per case
@@ -51,6 +56,10 @@ DEFAULT_JOBS = 2
 #: a runtime wrapped in a shell script that crashes looks like this rather than a negative status.
 _CRASH_SIGNALS = (signal.SIGSEGV, signal.SIGBUS, signal.SIGILL, signal.SIGFPE, signal.SIGABRT, signal.SIGKILL)
 _TRACEBACK = "Traceback (most recent call last)"
+#: The protocol's refusal line (conformance/README.md): a stderr line that starts with a rule id and
+#: a colon. The first such line names the rule the runtime refused with; other lines (library
+#: diagnostics, more detail) are ignored.
+REFUSAL_LINE = re.compile(r"^(RB-[A-Z]+-[0-9]{3}):", re.M)
 
 
 @dataclass
@@ -84,7 +93,7 @@ class CaseResult:
     comparison: Comparison | None = None
     expected: np.ndarray | None = None
     actual: np.ndarray | None = None
-    named_rules: list[str] = field(default_factory=list)
+    refused_with: str | None = None  # the rule id of the refusal line, if stderr has one
 
 
 @dataclass
@@ -174,6 +183,15 @@ def _last_line(text: str) -> str:
     return lines[-1][:300] if lines else ""
 
 
+def refused_with(stderr: str) -> tuple[str, str] | None:
+    """(rule id, the whole line) of the first refusal line in ``stderr``; None when there is none."""
+    m = REFUSAL_LINE.search(stderr)
+    if m is None:
+        return None
+    end = stderr.find("\n", m.start())
+    return m.group(1), stderr[m.start():end if end >= 0 else None].strip()[:300]
+
+
 def _execute(argv: list[str], timeout: float) -> tuple[int | None, str, bool]:
     """(returncode or None on timeout, stderr, timed_out). The runtime runs in its own session so a
     timeout kills everything it started."""
@@ -203,7 +221,8 @@ def run_case(case: Case, runtime: list[str], work_dir: Path, timeout: float = DE
         return CaseResult(case, False, f"cannot start the runtime: {e}", time.monotonic() - t0, argv)
     dt = time.monotonic() - t0
     res = CaseResult(case, False, "", dt, argv, rc, err)
-    res.named_rules = [r for r in case.rules if r in err]
+    refusal = refused_with(err)
+    res.refused_with = refusal[0] if refusal else None
     crash = None if rc is None else _crash(rc)
     if timed_out:
         res.reason = f"timed out after {timeout:g} s"
@@ -218,11 +237,16 @@ def run_case(case: Case, runtime: list[str], work_dir: Path, timeout: float = DE
             res.reason = f"exit {rc} without a message on stderr"
         elif _TRACEBACK in err:
             res.reason = f"exit {rc} with an unhandled exception (Python traceback): {_last_line(err)}"
+        elif refusal is None:
+            res.reason = (f"exit {rc} without a refusal line (no stderr line starts with a rule id, "
+                          f"'RB-XXX-NNN: ...'): {_last_line(err)}")
+        elif refusal[0] not in case.rules:
+            res.reason = f"refused with {refusal[0]}, case accepts {', '.join(case.rules)}: {refusal[1]}"
         else:
             res.passed = True
-            res.reason = f"refused (exit {rc}): {_last_line(err)}"
+            res.reason = f"refused with {refusal[0]} (exit {rc}): {refusal[1]}"
     elif rc != 0:
-        res.reason = f"exit {rc}: {_last_line(err) or '(no message)'}"
+        res.reason = f"exit {rc}: {(refusal[1] if refusal else _last_line(err)) or '(no message)'}"
     elif not out.exists():
         res.reason = "exit 0 but no output file"
     else:

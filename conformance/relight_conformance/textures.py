@@ -5,7 +5,9 @@
 from __future__ import annotations
 
 import os
+import struct
 import tempfile
+import zlib
 
 import numpy as np
 import OpenImageIO as oiio
@@ -14,7 +16,7 @@ from relight.exrio import write_exr
 
 __all__ = [
     "png8_bytes", "png16_bytes", "exr_bytes", "encode8", "encode16", "bump_normals", "ridge_normals",
-    "bump_heights", "FLAT8",
+    "bump_heights", "FLAT8", "png_raw_bytes", "png_chunk",
 ]
 
 #: The flat 8-bit texel: decodes to exactly (0, 0, 1) under §6 (the seed's decoding tilts it by 0.32°).
@@ -62,6 +64,38 @@ def png8_bytes(img: np.ndarray) -> bytes:
 def png16_bytes(img: np.ndarray) -> bytes:
     """uint16 [H, W, C] -> 16-bit PNG bytes."""
     return _png_bytes(np.asarray(img, np.uint16), oiio.UINT16)
+
+
+def png_chunk(kind: bytes, body: bytes) -> bytes:
+    """One PNG chunk: length, type, body, CRC-32 of type and body."""
+    return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body) & 0xFFFFFFFF)
+
+
+def png_raw_bytes(samples: np.ndarray, bit_depth: int, color_type: int, chunks: bytes = b"") -> bytes:
+    """A PNG written sample by sample, for encodings OpenImageIO does not write (palette, 1/2/4-bit
+    gray, gray+alpha with ancillary chunks such as gAMA). ``samples`` [H, W, C] are the stored
+    values (palette indices for color type 3); rows are packed most significant bits first, filter
+    type 0, and compressed at zlib level 0 (stored blocks: the bytes do not depend on the zlib
+    version). ``chunks`` (PLTE, tRNS, gAMA, ...) go between IHDR and IDAT."""
+    a = np.asarray(samples)
+    if a.ndim == 2:
+        a = a[..., None]
+    h, w, c = a.shape
+    rows = []
+    for row in a.reshape(h, w * c).astype(np.int64):
+        if bit_depth == 16:
+            data = row.astype(">u2").tobytes()
+        elif bit_depth == 8:
+            data = row.astype(np.uint8).tobytes()
+        else:
+            per = 8 // bit_depth
+            padded = np.concatenate([row, np.zeros((-len(row)) % per, np.int64)]).reshape(-1, per)
+            shifts = bit_depth * np.arange(per - 1, -1, -1)
+            data = (padded << shifts).sum(axis=1).astype(np.uint8).tobytes()
+        rows.append(b"\0" + data)
+    ihdr = struct.pack(">IIBBBBB", w, h, bit_depth, color_type, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + png_chunk(b"IHDR", ihdr) + chunks
+            + png_chunk(b"IDAT", zlib.compress(b"".join(rows), 0)) + png_chunk(b"IEND", b""))
 
 
 def exr_bytes(channels: dict[str, np.ndarray]) -> bytes:

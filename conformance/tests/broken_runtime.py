@@ -14,12 +14,14 @@ Each bug replaces one function of the oracle (or of its runtime wrapper) by a wr
 - half-output: the image is written with HALF channels (rounding 2^-11 of each value);
 - wrong-size: the image loses its last column;
 - traceback: refusals surface as an unhandled exception;
-- silent-refusal: refusals exit 1 without a message.
+- silent-refusal: refusals exit 1 without a message;
+- misnamed-rule: a refusal for RB-GB-005 (non-unit normals) names RB-GB-004 (non-finite values).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 import numpy as np
@@ -127,11 +129,30 @@ def _silent() -> None:
     oracle_runtime.run = run
 
 
+#: The rule id the misnamed-rule bug rewrites, and the id it reports instead.
+MISNAMED = ("RB-GB-005", "RB-GB-004")
+
+
+def _misnamed() -> None:
+    right = oracle_runtime.run
+    wrong, said = MISNAMED
+
+    def run(*a):
+        try:
+            return right(*a)
+        except RelightError as e:
+            if e.code != wrong:
+                raise
+            raise RelightError.from_finding(dataclasses.replace(e.finding, code=said)) from e
+
+    oracle_runtime.run = run
+
+
 BUGS = {
     "double-cosine": _double_cosine, "seed-normal-decode": _seed_normal_decode, "two-sided-lights": _two_sided,
     "half-world-positions": _half_world, "sdk-png-loader": _sdk_png_loader, "no-validation": _no_validation,
     "nan-pixel": _nan_pixel, "half-output": _half_output, "wrong-size": _wrong_size, "traceback": _traceback,
-    "silent-refusal": _silent,
+    "silent-refusal": _silent, "misnamed-rule": _misnamed,
 }
 
 

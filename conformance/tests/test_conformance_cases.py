@@ -13,12 +13,14 @@ import numpy as np
 import pytest
 
 import relight
-from relight.codes import RULES
+from relight.codes import RULES, Severity
+from relight.errors import RelightError
 from relight.exrio import parse_header
 
 from relight_conformance import cases as C
 from relight_conformance import oracle
 from relight_conformance.build import DEFAULT_CASES_DIR
+from relight_conformance.oracle_runtime import run as oracle_run
 from relight_conformance.runner import load_cases, read_rgb_exr
 
 SPEC = Path(__file__).resolve().parents[2] / "spec"
@@ -60,7 +62,7 @@ def test_every_case_is_complete() -> None:
     for c in cases:
         assert c.group in C.GROUPS, c.id
         assert c.description and c.spec, c.id
-        assert c.bundle.is_dir() and c.look.is_file(), c.id
+        assert (c.bundle.is_dir() or c.bundle.suffix == ".usdz" and c.bundle.is_file()) and c.look.is_file(), c.id
         assert c.mode in ("direct", "delta"), c.id
         if c.expect == "image":
             assert c.expected.is_file() and c.tolerance_reason, c.id
@@ -228,16 +230,61 @@ def test_delta_identity_is_the_beauty() -> None:
     assert np.array_equal(read_rgb_exr(DEFAULT_CASES_DIR / c["expected"]), beauty.astype(np.float64))
 
 
-def test_negative_bundles_break_the_stated_rule() -> None:
-    """Bundle defects are found by the validator under the case's rule; look defects sit on valid bundles."""
+@lru_cache(maxsize=None)
+def _refusals() -> dict[str, tuple[frozenset[str], str | None]]:
+    """Reject case id -> (error codes the validator finds in its bundle, the code the oracle
+    runtime refuses it with; None for a refusal without a code)."""
+    out = {}
     for c in _manifest()["cases"]:
         if c["expect"] != "reject":
             continue
-        rep = relight.validate(DEFAULT_CASES_DIR / c["bundle"])
-        if c["bundle"].startswith("bundles/neg-"):
-            assert {f.code for f in rep.errors} & set(c["rules"]), (c["id"], rep.to_text())
+        codes = frozenset(f.code for f in relight.validate(DEFAULT_CASES_DIR / c["bundle"]).errors)
+        try:
+            oracle_run(str(DEFAULT_CASES_DIR / c["bundle"]), str(DEFAULT_CASES_DIR / c["look"]), c["mode"])
+        except RelightError as e:
+            out[c["id"]] = (codes, e.code)
+        except ValueError:
+            out[c["id"]] = (codes, None)
         else:
-            assert rep.ok, (c["id"], rep.to_text())
+            raise AssertionError(f"{c['id']}: the oracle runtime accepted it")
+    return out
+
+
+def test_negative_bundles_break_the_stated_rule() -> None:
+    """Every error the validator finds in a reject case's bundle is one of the case's rules (the
+    list is complete); a case on a valid bundle has its defect in the look or the mode. The oracle
+    runtime refuses every reject case naming one of its rules."""
+    for c in _manifest()["cases"]:
+        if c["expect"] != "reject":
+            continue
+        codes, oracle_code = _refusals()[c["id"]]
+        assert codes <= set(c["rules"]), (c["id"], sorted(codes), c["rules"])
+        if not codes:  # a valid bundle: the defect is in the look or the mode
+            assert c["look"] != "looks/empty.json" or c["mode"] == "delta", c["id"]
+        assert oracle_code in c["rules"], (c["id"], oracle_code, c["rules"])
+
+
+def test_coverage_lists_every_rule() -> None:
+    text = (DEFAULT_CASES_DIR / "coverage.md").read_text()
+    rows = {m.group(1) for m in re.finditer(r"^\| `(RB-[A-Z]+-\d{3})` \|", text, re.M)}
+    assert rows == set(RULES)
+
+
+def test_every_error_rule_has_a_reject_case() -> None:
+    """Each error rule of the registry is broken by a reject case that lists it and in which the
+    validator finds it or the oracle runtime refuses with it — except the rules of
+    cases.NO_REJECT_CASE, each with its reason, which no case may break (or the exemption is stale)."""
+    shown: dict[str, list[str]] = {}
+    for c in _manifest()["cases"]:
+        if c["expect"] == "reject":
+            codes, oracle_code = _refusals()[c["id"]]
+            for r in set(c["rules"]) & (codes | {oracle_code}):
+                shown.setdefault(r, []).append(c["id"])
+    errors = {code for code, r in RULES.items() if r.severity == Severity.ERROR}
+    assert sorted(errors - set(shown) - set(C.NO_REJECT_CASE)) == []
+    for code, why in C.NO_REJECT_CASE.items():
+        assert code in errors and len(why) > 40, code
+        assert code not in shown, (code, shown.get(code))
 
 
 def test_half_rounding_of_case_data_is_as_declared() -> None:

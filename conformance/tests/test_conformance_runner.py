@@ -1,6 +1,7 @@
 """The runner: the oracle runtime passes every case; deliberately broken runtimes fail exactly the
-cases that target their bug; crashes, hangs, silent or traceback refusals, NaN, HALF and wrongly
-sized outputs are judged as the protocol says; the report names the case, the error and the pixel."""
+cases that target their bug; crashes, hangs, silent or traceback refusals, refusals that name no
+rule or the wrong rule, NaN, HALF and wrongly sized outputs are judged as the protocol says; the
+report names the case, the error and the pixel, and for reject cases the accepted and given ids."""
 
 from __future__ import annotations
 
@@ -8,10 +9,13 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from relight_conformance.cli import add_commands
 from relight_conformance.runner import SuiteResult, load_cases, run_suite
+
+from broken_runtime import MISNAMED
 
 ORACLE = [sys.executable, "-m", "relight_conformance.oracle_runtime"]
 BROKEN = [sys.executable, str(Path(__file__).with_name("broken_runtime.py"))]
@@ -56,6 +60,76 @@ def test_report_has_pages_images_and_summary(oracle_suite) -> None:
                 assert f"img/{stem}.{kind}.png" in html
     res = json.loads((report / "results.json").read_text())
     assert res["passed"] and len(res["cases"]) == len(suite.results)
+
+
+def test_a_usdz_bundle_gives_the_image_of_its_directory_form(oracle_suite) -> None:
+    """The runner passes a .usdz as BUNDLE; its expected image is its directory twin's, bit for bit."""
+    from relight_conformance import cases as C
+    from relight_conformance.build import DEFAULT_CASES_DIR
+
+    results = {r.case.id: r for r in oracle_suite[0].results}
+    packed = [s for s in C.CASES if C.BUNDLES[s.bundle].packed]
+    assert packed, "no case runs a .usdz bundle"
+    for s in packed:
+        assert s.bundle.endswith(".usdz") and results[s.id].passed
+        assert results[s.id].command[len(ORACLE)] == str(DEFAULT_CASES_DIR / "bundles" / s.bundle)
+        twins = [t for t in C.CASES if t.bundle == C.BUNDLES[s.bundle].base and (t.look, t.mode) == (s.look, s.mode)]
+        assert twins, f"{s.id}: no case runs its directory form"
+        for t in twins:
+            assert results[s.id].expected is not None and np.array_equal(results[s.id].expected, results[t.id].expected)
+
+
+def test_report_shows_accepted_and_given_rule_ids(oracle_suite) -> None:
+    suite, report = oracle_suite
+    md = (report / "report.md").read_text()
+    html = (report / "index.html").read_text()
+    by_id = {c["id"]: c for c in json.loads((report / "results.json").read_text())["cases"]}
+    rejects = [r for r in suite.results if r.case.expect == "reject"]
+    assert rejects and "## Refusals" in md
+    for r in rejects:
+        assert r.refused_with in r.case.rules, (r.case.id, r.refused_with)
+        assert f"| {r.case.id} | {', '.join(r.case.rules)} | {r.refused_with} | pass |" in md
+        assert f"refused with: <b>{r.refused_with}</b>" in html
+        assert by_id[r.case.id]["accepts"] == r.case.rules and by_id[r.case.id]["refusedWith"] == r.refused_with
+
+
+def test_a_refusal_that_names_no_rule_fails_every_negative_case() -> None:
+    """The shell stub that prints "nope" and exits 3 (it passed every negative case before refusals
+    had to name their rule)."""
+    suite = run_suite(["sh", "-c", "echo nope >&2; exit 3", "nope"], filters=["negative/*"])
+    assert suite.results and not any(_outcome(suite).values())
+    assert all(r.reason.startswith("exit 3 without a refusal line") and r.reason.endswith(": nope")
+               for r in suite.results), {r.reason for r in suite.results}
+
+
+def test_a_wrong_rule_id_fails_exactly_the_affected_cases(oracle_suite) -> None:
+    """A runtime that names RB-GB-004 where the oracle names RB-GB-005 fails the cases refused for
+    RB-GB-005 that do not also accept RB-GB-004, and no other case."""
+    wrong, said = MISNAMED
+    affected = {r.case.id for r in oracle_suite[0].results
+                if r.case.expect == "reject" and r.refused_with == wrong and said not in r.case.rules}
+    assert affected, f"no negative case is refused with {wrong}: the test checks nothing"
+    suite = run_suite(_broken("misnamed-rule"), filters=["negative/*"])
+    out = _outcome(suite)
+    assert {c for c, ok in out.items() if not ok} == affected
+    for r in suite.results:
+        if r.case.id in affected:
+            assert r.refused_with == said and f"refused with {said}, case accepts {', '.join(r.case.rules)}" in r.reason
+
+
+@pytest.mark.parametrize("stderr, passes", [
+    ("RB-CAM-001: stub: no camera", True),
+    ("Warning: a library's diagnostic comes first\nRB-CAM-001: stub: no camera", True),  # first *refusal* line
+    ("RB-CAM-001: stub: no camera\nRB-PKG-002: stub: also this", True),
+    ("RB-PKG-002: stub: some other rule\nRB-CAM-001: stub: no camera", False),  # the first refusal line counts
+    ("ERROR RB-CAM-001: the id is not at the start of the line", False),
+    ("RB-CAM-001 no colon after the id", False),
+])
+def test_the_refusal_line(tmp_path: Path, stderr: str, passes: bool) -> None:
+    script = tmp_path / "refuse.py"
+    script.write_text(f"import sys\nprint({stderr!r}, file=sys.stderr)\nsys.exit(1)\n")
+    r = run_suite([sys.executable, str(script)], filters=["negative/no-camera"]).results[0]
+    assert r.passed == passes, r.reason
 
 
 def test_double_cosine_is_caught(tmp_path: Path) -> None:

@@ -4,13 +4,26 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
 import sys
 from pathlib import Path
 
 from .codes import render_rules_markdown
 from .errors import RelightError
 
-__all__ = ["main"]
+__all__ = ["main", "device_arg"]
+
+#: Devices the renderers run on (relight.render.Renderer: "cpu" or "cuda", "cuda:N" for GPU N).
+_DEVICE = re.compile(r"cpu|cuda(:[0-9]+)?")
+
+
+def device_arg(text: str) -> str:
+    """argparse type of every ``--device``: cpu, cuda or cuda:N, checked here so that a typo gets
+    one line naming the option instead of torch's list of every device type it knows."""
+    if not _DEVICE.fullmatch(text.strip()):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a device of the renderer; use cpu, cuda or cuda:N")
+    return text.strip()
 
 
 def _cmd_validate(a: argparse.Namespace) -> int:
@@ -34,9 +47,10 @@ def _cmd_info(a: argparse.Namespace) -> int:
 
 
 def _cmd_pack(a: argparse.Namespace) -> int:
+    from .files import check_output
     from .package import pack
 
-    out = pack(a.dir, a.output)
+    out = pack(a.dir, check_output(a.output, "-o", suffix=".usdz"), arg="-o")
     print(f"wrote {out} ({out.stat().st_size / 1e6:.3f} MB)")
     return 0
 
@@ -47,6 +61,9 @@ def _cmd_rules(a: argparse.Namespace) -> int:
 
 
 def _cmd_demo(a: argparse.Namespace) -> int:
+    from .files import check_output
+
+    check_output(a.output, "-o", kind="dir")
     if not a.synthetic:
         try:
             from relight_tools.demo import run_demo as full_demo  # needs the tools and torch extras
@@ -66,7 +83,7 @@ def _cmd_demo(a: argparse.Namespace) -> int:
 #: ``add_commands(subparsers)``; a module whose optional dependencies are not installed is skipped,
 #: and its commands then answer with the pip extra to install.
 PLUGINS: dict[str, tuple[str, list[str]]] = {
-    "relight.render.cli": ("torch", ["render", "bench"]),
+    "relight.render.cli": ("torch", ["render", "bench", "bench-contention"]),
     "relight.onnx.cli": ("onnx", ["export-onnx", "bench-onnx"]),
     "relight_conformance.cli": ("test", ["conformance"]),
     "relight_tools.cli": ("tools", ["bake", "import-aovs", "maps", "reference", "compare"]),
@@ -102,8 +119,25 @@ def _unavailable(a: argparse.Namespace, why: str) -> int:
     return 2
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (usage is one ``--help`` away); subcommands inherit it."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
+def _os_error_line(e: OSError) -> str:
+    """One located line for a failed file operation: OutputError says it all; others name the file."""
+    from .files import OutputError
+
+    if isinstance(e, OutputError) or not e.filename:
+        return str(e).splitlines()[0] if str(e) else type(e).__name__
+    both = f"{e.filename} -> {e.filename2}" if e.filename2 else f"{e.filename}"
+    return f"{both}: {e.strerror or e}"
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="relight", description="Relight Bundle SDK: re-shade pre-rendered images.")
+    p = _Parser(prog="relight", description="Relight Bundle SDK: re-shade pre-rendered images.")
     sub = p.add_subparsers(dest="cmd", required=True)
     v = sub.add_parser("validate", help="check a bundle against every rule of the spec (exit 1 on errors)")
     v.add_argument("path", help="bundle directory, its bundle.usda, or a .usdz")
@@ -133,12 +167,25 @@ def main(argv: list[str] | None = None) -> int:
     a.extra = extra
     try:
         return int(a.fn(a))
-    except RelightError as e:
-        print(f"relight {a.cmd}: {e}", file=sys.stderr)
+    except RelightError as e:  # a refusal: the rule id starts the line (conformance/README.md)
+        print(e.refusal_line(f"relight {a.cmd}"), file=sys.stderr)
         return 1
     except (FileExistsError, ValueError) as e:
         print(f"relight {a.cmd}: {e}", file=sys.stderr)
         return 1
+    except OSError as e:  # an output that cannot be written (relight.files.OutputError), a file not read
+        print(f"relight {a.cmd}: {_os_error_line(e)}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"relight {a.cmd}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # a bug: still one line; RELIGHT_TRACEBACK=1 shows where
+        if os.environ.get("RELIGHT_TRACEBACK"):
+            raise
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        print(f"relight {a.cmd}: internal error ({type(e).__name__}: {first}); please report it with the command "
+              "line (RELIGHT_TRACEBACK=1 prints the traceback)", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":

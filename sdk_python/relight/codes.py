@@ -74,6 +74,12 @@ _TABLE: list[tuple[str, Severity, str, str, str]] = [
     ("RB-PKG-006", E, "package",
      "A .usdz bundle MUST have bundle.usda as its first member and store every member uncompressed with its data 64-byte aligned.",
      "usdz member {path!r}: {detail}"),
+    ("RB-PKG-007", E, "package",
+     "When the manifest has relight.baseLookMaps, its keys MUST be exactly the map paths of the base look.",
+     "baseLookMaps: {detail}"),
+    ("RB-PKG-008", W, "package",
+     "A bundle of spec 1.1 or later whose base look binds maps SHOULD carry relight.baseLookMaps, so that USD packaging tools see and relocate those maps.",
+     "the base look binds {count} map path(s) but the manifest has no baseLookMaps; USD packaging tools cannot relocate them (rewrite the bundle with a 1.1 writer)"),
     # --- manifest ---------------------------------------------------------------------------
     ("RB-MAN-001", E, "manifest",
      "The stage MUST name defaultPrim 'Bundle' and that prim MUST exist.",
@@ -89,7 +95,8 @@ _TABLE: list[tuple[str, Severity, str, str, str]] = [
      "The manifest MUST hold exactly one UsdGeom.Camera at /Bundle/Camera.",
      "no camera at /Bundle/Camera"),
     ("RB-CAM-002", E, "camera",
-     "The camera MUST be perspective with finite focalLength and apertures > 0 and an invertible transform.",
+     "The camera MUST be perspective, with focalLength, horizontalAperture and verticalAperture each finite and > 0, "
+     "and an invertible transform (finite, nonsingular upper 3x3 block).",
      "camera {field} is {found!r}"),
     ("RB-CAM-003", E, "camera",
      "resolution MUST be two integers >= 1.",
@@ -113,6 +120,9 @@ _TABLE: list[tuple[str, Severity, str, str, str]] = [
     ("RB-LIT-006", E, "lights",
      "relight:lightIndex MUST be unique and the indices MUST be 0..L-1.",
      "light indices {found!r} are not 0..{last}"),
+    ("RB-LIT-007", E, "lights",
+     "A light's inputs:exposure MUST lie in [-64, 64] and each component of its sample radiance (A_l / N_l) L_e,l MUST be at most 2^60.",
+     "light {field} is {found!r}; {detail}"),
     ("RB-SMP-001", E, "lights",
      "Every light MUST have relight:samples with at least 1 sample.",
      "light has {found} samples"),
@@ -124,7 +134,8 @@ _TABLE: list[tuple[str, Severity, str, str, str]] = [
      "sample {index} is not finite: {found}"),
     # --- surfaces ---------------------------------------------------------------------------
     ("RB-SRF-001", E, "surfaces",
-     "At least one surface MUST be declared; surfaceId values MUST be unique integers >= 1.",
+     "At least one surface MUST be declared; every child of /Bundle/Surfaces MUST be a Scope; surfaceId values MUST "
+     "be unique integers >= 1.",
      "surface ids {detail}"),
     ("RB-SRF-002", E, "surfaces",
      "Every nonzero surface_id in a G-buffer MUST be declared in the manifest.",
@@ -133,7 +144,7 @@ _TABLE: list[tuple[str, Severity, str, str, str]] = [
      "A declared surface SHOULD cover at least one subsample.",
      "surface id {found} covers no subsample"),
     ("RB-SRF-004", E, "surfaces",
-     "A surface's default material MUST be in range: baseColor >= 0, reflectivity and r0 in [0,1], shininess >= 0.",
+     "A surface's default material MUST be in range: baseColor in [0, 2^32], reflectivity and r0 in [0,1], shininess in [0, 1e6].",
      "default material {field} is {found!r}"),
     # --- G-buffers --------------------------------------------------------------------------
     ("RB-GB-001", E, "gbuffers",
@@ -212,11 +223,15 @@ _TABLE: list[tuple[str, Severity, str, str, str]] = [
      "A look MUST name only surfaces and lights the bundle declares.",
      "look names unknown {kind} {name!r}; known: {known}"),
     ("RB-LOOK-003", E, "looks",
-     "Every map a look or default material names MUST exist and decode (PNG 8/16-bit or float EXR).",
+     "Every map a look or default material names MUST exist and decode (PNG 8/16-bit, or OpenEXR with HALF or FLOAT "
+     "channels).",
      "map {path!r}: {detail}"),
     ("RB-LOOK-004", E, "looks",
      "A surface MUST NOT bind both a normal map and a height map.",
      "surface {name!r} binds both normalMap and heightMap"),
+    ("RB-LOOK-005", E, "looks",
+     "A look's JSON text MUST NOT repeat a member name within an object, MUST NOT nest arrays and objects more than 64 deep, and MUST NOT be larger than 16 MiB.",
+     "look {pointer}: {detail}"),
     # --- features ---------------------------------------------------------------------------
     ("RB-FEA-001", E, "features",
      "A reader MUST refuse a bundle that lists a feature it does not know.",
@@ -227,6 +242,10 @@ _TABLE: list[tuple[str, Severity, str, str, str]] = [
     ("RB-FEA-003", E, "features",
      "A bundle MUST declare every feature it uses.",
      "bundle uses feature {found!r} but does not declare it"),
+    # --- shading ----------------------------------------------------------------------------
+    ("RB-SHD-001", E, "shading",
+     "A runtime MUST NOT return an image with a non-finite value: where a pixel's value is not finite or exceeds the largest float32, it refuses the render.",
+     "the image is not finite in float32: {count} pixel(s), first at {pixel}; {detail}"),
     # --- resources --------------------------------------------------------------------------
     ("RB-MEM-001", E, "resources",
      "A reader MUST refuse, before allocating, a bundle whose declared sizes exceed its memory limit.",
@@ -244,7 +263,7 @@ def rule(code: str) -> Rule:
 def render_rules_markdown() -> str:
     """The spec's rule list, generated from this registry."""
     out = [
-        "# Relight Bundle 1.0 — rule and issue-code registry",
+        "# Relight Bundle 1.1 — rule and issue-code registry",
         "",
         "Generated from `sdk_python/relight/codes.py` by `python -m relight.codes`; do not edit by hand",
         "(a test fails when this file and the registry differ).",

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from .files import write_text
 from .imageio import to_srgb8, write_png
 from .info import bundle_info, format_info
 from .model import PAGE_LIT, PAGE_MIXED
@@ -74,7 +75,7 @@ def run_demo(out: Path, size: str = "tiny") -> Path:
     steps.update()
     steps.set_postfix_str("validating")
     rep = validate(bundle_dir)
-    (out / "validation.json").write_text(rep.to_json())
+    write_text(out / "validation.json", rep.to_json())
     if not rep.ok:
         steps.close()
         raise RuntimeError("the demo bundle does not validate:\n" + rep.to_text())
@@ -86,7 +87,7 @@ def run_demo(out: Path, size: str = "tiny") -> Path:
     steps.set_postfix_str("pictures")
     b = open_bundle(bundle_dir)
     info = bundle_info(b)
-    (out / "info.json").write_text(json.dumps(info, indent=2))
+    write_text(out / "info.json", json.dumps(info, indent=2))
     figures = []
     for name, (img, caption) in _views(b).items():
         write_png(out / f"{name}.png", img)
@@ -94,7 +95,7 @@ def run_demo(out: Path, size: str = "tiny") -> Path:
     steps.update()
     steps.close()
     page = out / "index.html"
-    page.write_text(_html(size, figures, format_info(info), rep.to_text(), rep_z.to_text(), time.perf_counter() - t0))
+    write_text(page, _html(size, figures, format_info(info), rep.to_text(), rep_z.to_text(), time.perf_counter() - t0))
     print(format_info(info))
     print(rep.to_text())
     print(f"wrote {bundle_dir}, {usdz} and {page}")

@@ -82,6 +82,13 @@ class RelightError(Exception):
     def code(self) -> str:
         return self.finding.code
 
+    def refusal_line(self, prog: str) -> str:
+        """This error as a runtime's refusal line (conformance/README.md, the runtime protocol):
+        ``RB-XXX-NNN: PROG: LOCATION: MESSAGE``, the rule id first. Print it as the first line of
+        stderr and exit non-zero."""
+        f = self.finding
+        return f"{f.code}: {prog}: {f.location}: {f.message}"
+
 
 @dataclass
 class Report:

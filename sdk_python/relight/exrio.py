@@ -7,6 +7,7 @@ not report channel types, and the memory rule (RB-MEM-001) must refuse before al
 
 from __future__ import annotations
 
+import errno
 import io
 import os
 import struct
@@ -14,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import OpenEXR
+
+from .files import atomic_output
 
 __all__ = ["ExrHeader", "ExrFormatError", "parse_header", "read_channels", "write_exr", "PIXEL_TYPES"]
 
@@ -130,4 +133,28 @@ def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray], attribut
             raise ValueError(f"channel {name!r} has dtype {a.dtype}; use uint32, float16 or float32")
     header: dict[str, object] = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     header.update(attributes or {})
-    OpenEXR.File(header, {k: np.ascontiguousarray(v) for k, v in channels.items()}).write(str(path))
+    data = {k: np.ascontiguousarray(v) for k, v in channels.items()}
+    with atomic_output(path, verify=lambda p: _verify_exr(p, data)) as tmp:
+        try:
+            OpenEXR.File(header, dict(data)).write(str(tmp))  # a copy: the binding replaces the values
+        except RuntimeError as e:  # the binding reports I/O failures (a full disk) as RuntimeError
+            raise OSError(errno.EIO, f"OpenEXR could not write the file ({_first_line(e)})") from e
+
+
+def _first_line(e: BaseException) -> str:
+    lines = [t.strip() for t in str(e).splitlines() if t.strip()]
+    return lines[0] if lines else type(e).__name__
+
+
+def _verify_exr(path: os.PathLike, data: dict[str, np.ndarray]) -> None:
+    """Read the EXR back; raise OSError unless every channel holds exactly the bytes written
+    (ZIP compression is lossless, so equality is bit for bit)."""
+    try:
+        f = OpenEXR.File(str(path), separate_channels=True)
+        back = {name: np.asarray(c.pixels) for name, c in f.channels().items()}
+    except Exception as e:  # the binding raises RuntimeError/ValueError on a truncated file
+        raise OSError(errno.EIO, f"the written EXR does not read back ({_first_line(e)})") from e
+    for name, a in data.items():
+        b = back.get(name)
+        if b is None or b.dtype != a.dtype or b.shape != a.shape or b.tobytes() != a.tobytes():
+            raise OSError(errno.EIO, f"the written EXR does not read back as written (channel {name!r})")

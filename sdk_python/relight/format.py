@@ -1,4 +1,4 @@
-"""Constants of the Relight Bundle 1.0 format: names, versions, features and tolerances."""
+"""Constants of the Relight Bundle 1.1 format: names, versions, features and tolerances."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ __all__ = [
     "MAX_SS", "MAX_PAGE_SIZE", "DEFAULT_MEMORY_LIMIT",
 ]
 
-SPEC_VERSION = "1.0.0"
+SPEC_VERSION = "1.1.0"
 SUPPORTED_MAJOR = 1
-SUPPORTED_MINOR = 0
+SUPPORTED_MINOR = 1
 MANIFEST_NAME = "bundle.usda"
 
 #: Every feature a 1.0 reader knows (spec/bundle.md, features).

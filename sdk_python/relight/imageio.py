@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import errno
 import os
 
 import numpy as np
 import OpenImageIO as oiio
+
+from .files import atomic_output
 
 __all__ = ["to_srgb8", "write_png", "write_exr_rgb"]
 
@@ -21,23 +24,48 @@ def to_srgb8(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray:
 
 def write_png(path: str | os.PathLike, img: np.ndarray, compression: int | None = None) -> None:
     """Write uint8 or uint16 [H, W] / [H, W, C] (C = 1, 3 or 4) as an 8- or 16-bit PNG;
-    ``compression`` is the zlib level (None: OpenImageIO's default)."""
+    ``compression`` is the zlib level (None: OpenImageIO's default). Atomic and verified
+    (relight.files.atomic_output): the file is read back and compared before it replaces ``path``;
+    a failed write (e.g. a full disk, which OpenImageIO reports only through ``geterror``) raises
+    relight.files.OutputError and leaves ``path`` as it was."""
     img = np.ascontiguousarray(img)
     if img.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"write_png needs uint8 or uint16 pixels, got {img.dtype}")
     if img.ndim == 2:
         img = img[..., None]
-    out = oiio.ImageOutput.create(str(path))
-    if out is None:
-        raise OSError(f"cannot create {path}: {oiio.geterror()}")
-    spec = oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], oiio.UINT8 if img.dtype == np.uint8 else oiio.UINT16)
-    if compression is not None:
-        spec.attribute("png:compressionLevel", compression)
-    if not out.open(str(path), spec) or not out.write_image(img):
+    with atomic_output(path, verify=lambda p: _verify_png(p, img)) as tmp:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None:
+            raise OSError(errno.EIO, f"OpenImageIO cannot create a PNG writer ({_first_line(oiio.geterror())})")
+        spec = oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], oiio.UINT8 if img.dtype == np.uint8 else oiio.UINT16)
+        if compression is not None:
+            spec.attribute("png:compressionLevel", compression)
+        ok = bool(out.open(str(tmp), spec)) and bool(out.write_image(img))
         err = out.geterror()
-        out.close()
-        raise OSError(f"cannot write {path}: {err}")
-    out.close()
+        ok = bool(out.close()) and ok
+        err = err or out.geterror()
+        if not ok or err:
+            raise OSError(errno.EIO, f"OpenImageIO could not write the PNG ({_first_line(err) or 'unknown error'})")
+
+
+def _first_line(text: str) -> str:
+    lines = [t.strip() for t in str(text).splitlines() if t.strip()]
+    return lines[0] if lines else ""
+
+
+def _verify_png(path: os.PathLike, img: np.ndarray) -> None:
+    """Read the PNG back; raise OSError unless it holds exactly ``img``."""
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise OSError(errno.EIO, f"the written PNG does not read back ({_first_line(oiio.geterror())})")
+    try:
+        px = inp.read_image(0, 0, 0, inp.spec().nchannels, oiio.UINT8 if img.dtype == np.uint8 else oiio.UINT16)
+        err = inp.geterror()
+    finally:
+        inp.close()
+    px = None if px is None else np.asarray(px)
+    if px is None or err or px.size != img.size or px.reshape(img.shape).tobytes() != img.tobytes():
+        raise OSError(errno.EIO, f"the written PNG does not read back as written ({_first_line(err) or 'pixels differ'})")
 
 
 def write_exr_rgb(path: str | os.PathLike, img: np.ndarray) -> None:

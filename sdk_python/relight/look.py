@@ -3,24 +3,29 @@
 ``load_look`` parses and checks a look against the schema and against a bundle's manifest and
 returns a fully resolved :class:`ResolvedLook` (every surface has a complete material; map bytes
 located). Map paths are relative to the look file's folder; a base look embedded in the manifest
-resolves them against the bundle root and may not leave it.
+resolves them against the bundle root and may not leave it, through the manifest's ``baseLookMaps``
+when the bundle has it (spec 1.1: each map path string is a key naming the file).
 """
 
 from __future__ import annotations
 
+import functools
 import json
-import math
 import os
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 
 import jsonschema
 
 from .errors import Finding, Location, RelightError, finding
+from .jsontext import LookTextError, document_problem, parse_look_text
+from .limits import MAX_LOOK_BYTES, MAX_MAP_FILE_BYTES, FileTooLarge, NotRegularFile, read_regular_file
 from .manifest import asset_path_problem
 from .model import Manifest, Material
 
-__all__ = ["SurfaceLook", "LightLook", "ResolvedLook", "load_look", "resolve_look", "look_schema", "check_look"]
+__all__ = ["SurfaceLook", "LightLook", "ResolvedLook", "load_look", "resolve_look", "look_schema", "check_look",
+           "read_map_file"]
 
 
 def look_schema() -> dict:
@@ -51,31 +56,47 @@ class ResolvedLook:
     lights: dict[str, LightLook] = field(default_factory=dict)
 
 
-def _non_finite(doc: object, ptr: str = "") -> str | None:
-    """JSON pointer of the first NaN/Infinity number (Python's json accepts them; JSON does not)."""
-    if isinstance(doc, float) and not math.isfinite(doc):
-        return ptr or "/"
-    if isinstance(doc, dict):
-        items = doc.items()
-    elif isinstance(doc, list):
-        items = enumerate(doc)
-    else:
-        return None
-    for k, v in items:
-        hit = _non_finite(v, f"{ptr}/{k}")
-        if hit:
-            return hit
-    return None
+@functools.lru_cache(maxsize=64)
+def _ecma_regex(pattern: str) -> re.Pattern:
+    r"""A JSON Schema ``pattern`` (ECMA-262, look.md §1) as a Python regex: outside character
+    classes an unescaped ``$`` matches only at the very end (Python's ``$`` also matches before a
+    final newline, so "1.0\n" would pass), and ``\d``, ``\w`` are ASCII (re.ASCII)."""
+    out, i, in_class = [], 0, False
+    while i < len(pattern):
+        c = pattern[i]
+        if c == "\\" and i + 1 < len(pattern):
+            out.append(pattern[i:i + 2])
+            i += 2
+            continue
+        if in_class:
+            in_class = c != "]"
+        elif c == "[":
+            in_class = True
+        elif c == "$":
+            c = r"\Z"
+        out.append(c)
+        i += 1
+    return re.compile("".join(out), re.ASCII)
+
+
+def _ecma_pattern(validator, pattern, instance, schema):
+    if validator.is_type(instance, "string") and not _ecma_regex(pattern).search(instance):
+        yield jsonschema.ValidationError(f"{instance!r} does not match {pattern!r}")
+
+
+#: Draft 2020-12 with ECMA-262 ``pattern`` semantics (the schema's dialect, look.md §1).
+_LookValidator = jsonschema.validators.extend(jsonschema.Draft202012Validator, {"pattern": _ecma_pattern})
 
 
 def check_look(doc: object, man: Manifest, where: str) -> list[Finding]:
-    """All schema and name problems of a look document (RB-LOOK-001, -002, -004)."""
+    """All schema and name problems of a look document (RB-LOOK-001, -002, -004; depth and
+    numbers of look.md §1, RB-LOOK-005 / RB-LOOK-001). A document too deep or with a number outside
+    float64 is reported alone: the schema check would recurse into it or convert the number."""
     out: list[Finding] = []
-    bad = _non_finite(doc)
-    if bad:
-        out.append(finding("RB-LOOK-001", Location(file=where, pointer=bad), pointer=bad,
-                           detail="NaN and Infinity are not JSON numbers"))
-    validator = jsonschema.Draft202012Validator(look_schema())
+    bad = document_problem(doc)
+    if bad is not None:
+        return [finding(bad.code, Location(file=where, pointer=bad.pointer), pointer=bad.pointer, detail=bad.detail)]
+    validator = _LookValidator(look_schema())
     for e in sorted(validator.iter_errors(doc), key=lambda e: list(e.absolute_path)):
         ptr = "/" + "/".join(str(p) for p in e.absolute_path)
         out.append(finding("RB-LOOK-001", Location(file=where, pointer=ptr), pointer=ptr, detail=e.message))
@@ -96,7 +117,8 @@ def check_look(doc: object, man: Manifest, where: str) -> list[Finding]:
 
 def resolve_look(doc: dict | None, man: Manifest, base_dir: str | None, where: str) -> ResolvedLook:
     """Resolve a checked look against the bundle's defaults. ``base_dir`` is the look file's folder,
-    or None for a look whose paths are bundle-relative (the embedded base look)."""
+    or None for the embedded base look: its map path strings name bundle files through
+    ``man.base_look_file`` (the ``baseLookMaps`` entry, or the string itself in a 1.0 bundle)."""
     doc = doc or {}
     errs = check_look(doc, man, where)
     if errs:
@@ -123,9 +145,17 @@ def resolve_look(doc: dict | None, man: Manifest, base_dir: str | None, where: s
             if p is None:
                 bindings[key] = (None, True)
             elif base_dir is None:
+                ptr = f"/surfaces/{s.name}/{key}"
                 if asset_path_problem(p):
-                    raise RelightError("RB-PKG-003", Location(file=where, pointer=f"/surfaces/{s.name}/{key}"), path=p)
-                bindings[key] = (p, True)
+                    raise RelightError("RB-PKG-003", Location(file=where, pointer=ptr), path=p)
+                rel = man.base_look_file(p)
+                if rel is None:
+                    raise RelightError("RB-PKG-007", Location(file=where, pointer=ptr),
+                                       detail=f"no entry for the base look's map path {p!r}")
+                bindings[key] = (rel, True)
+            elif "\0" in p:  # no file system takes it (look.md §3)
+                raise RelightError("RB-LOOK-003", Location(file=where, pointer=f"/surfaces/{s.name}/{key}"),
+                                   path=p.replace("\0", "\\0"), detail="the path contains a NUL byte")
             else:
                 bindings[key] = (os.path.normpath(os.path.join(base_dir, p)), False)
         (nm, nm_in), (hm, hm_in) = bindings["normalMap"], bindings["heightMap"]
@@ -150,11 +180,39 @@ def resolve_look(doc: dict | None, man: Manifest, base_dir: str | None, where: s
 def load_look(path: str | os.PathLike, man: Manifest) -> ResolvedLook:
     """Read a look JSON file and resolve it against a bundle's manifest; raises RelightError."""
     p = str(path)
+    shown = p.replace("\0", "\\0")  # a NUL byte, shown escaped (the read refuses it)
     try:
-        with open(p, encoding="utf-8") as f:
-            doc = json.load(f)
+        doc = parse_look_text(read_regular_file(p, MAX_LOOK_BYTES))
     except FileNotFoundError:
-        raise RelightError("RB-LOOK-001", Location(file=p), pointer="/", detail="file not found")
-    except (ValueError, UnicodeDecodeError) as e:
-        raise RelightError("RB-LOOK-001", Location(file=p), pointer="/", detail=f"not JSON: {e}")
+        raise RelightError("RB-LOOK-001", Location(file=shown), pointer="/", detail="file not found")
+    except FileTooLarge as e:  # look.md §1: refused before it is read
+        raise RelightError("RB-LOOK-005", Location(file=shown), pointer="/", detail=f"the file is {e.strerror}")
+    except NotRegularFile:
+        raise RelightError("RB-LOOK-001", Location(file=shown), pointer="/", detail="not a regular file (a device, FIFO, socket or folder)")
+    except OSError as e:  # a folder, no permission, an I/O error, a NUL byte in the path
+        raise RelightError("RB-LOOK-001", Location(file=shown), pointer="/", detail=f"cannot be read ({e.strerror or e})")
+    except LookTextError as e:
+        raise RelightError(e.code, Location(file=shown, pointer=e.pointer), pointer=e.pointer, detail=e.detail)
     return resolve_look(doc, man, os.path.dirname(os.path.abspath(p)), p)
+
+
+def read_map_file(bundle, path: str, in_bundle: bool, where: Location) -> bytes:
+    """The bytes of a map a Look binds, read within the limits of bundle.md §12: a map of the
+    bundle through ``bundle.read_file`` (missing: RB-PKG-002), any other through
+    :func:`relight.limits.read_regular_file` (missing, not a regular file or unreadable:
+    RB-LOOK-003); a file over MAX_MAP_FILE_BYTES is RB-MEM-001 before it is read."""
+    try:
+        if in_bundle:
+            src = getattr(bundle, "source", None)  # an in-memory bundle has no files to measure
+            if src is not None and src.exists(path) and src.size(path) > MAX_MAP_FILE_BYTES:
+                raise FileTooLarge(path, src.size(path), MAX_MAP_FILE_BYTES)
+            return bundle.read_file(path)
+        return read_regular_file(path, MAX_MAP_FILE_BYTES)
+    except (FileNotFoundError, KeyError):
+        if in_bundle:  # a referenced file of the bundle (bundle.md §3, look.md §8)
+            raise RelightError("RB-PKG-002", Location(file=path), path=path) from None
+        raise RelightError("RB-LOOK-003", where, path=path, detail="does not exist") from None
+    except FileTooLarge as e:
+        raise RelightError("RB-MEM-001", where, what=f"map {path}", need=e.size, limit=e.limit) from None
+    except OSError as e:  # not a regular file (a device, FIFO), no permission, an I/O error
+        raise RelightError("RB-LOOK-003", where, path=path, detail=f"cannot be read: {e.strerror or e}") from None

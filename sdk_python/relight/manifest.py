@@ -19,12 +19,17 @@ from .errors import Finding, Location, finding
 from .format import (
     FEATURES, MANIFEST_NAME, SPEC_VERSION, SUPPORTED_MAJOR, SUPPORTED_MINOR,
 )
+from .files import write_text
+from .jsontext import LookTextError, parse_look_text
+from .limits import LOOK_FACTOR_MAX, SHININESS_MAX, light_radiance_problem
 from .model import Camera, Light, Manifest, Material, Surface
 
-__all__ = ["write_manifest", "parse_manifest", "KNOWN_KEYS", "asset_path_problem", "SIMILARITY_TOLERANCE"]
+__all__ = ["write_manifest", "parse_manifest", "KNOWN_KEYS", "asset_path_problem", "base_look_map_paths",
+           "SIMILARITY_TOLERANCE"]
 
 KNOWN_KEYS = frozenset({
     "specVersion", "features", "resolution", "ssGeometry", "ssUV", "pageSize", "precision", "files", "baseLook",
+    "baseLookMaps",
 })
 _SEMVER = re.compile(r"^(\d+)\.(\d+)\.(\d+)$")
 #: Relative tolerance for "rotation times uniform scale": float64 transforms built from float32
@@ -35,10 +40,37 @@ _M = MANIFEST_NAME
 
 def asset_path_problem(path: str) -> bool:
     """True where an asset path could leave the bundle (RB-PKG-003): absolute, '..', a scheme,
-    a drive letter or backslashes."""
+    a drive letter or backslashes; also a NUL character (it ends the path for the file system:
+    "a.png\\0/../x" is not what it says, bundle.md §3) and an unpaired surrogate (a JSON string
+    such as "\\ud800" decodes to one; no file name can hold it)."""
     if not path or path.startswith(("/", "\\")) or "\\" in path or ":" in path:
         return True
+    if "\0" in path:
+        return True
+    try:
+        path.encode("utf-8")
+    except UnicodeEncodeError:
+        return True
     return any(part == ".." for part in path.split("/"))
+
+
+def base_look_map_paths(look: object) -> list[tuple[str, str, str]]:
+    """(surface name, member, path string) of every map the base look binds, member being
+    ``normalMap`` or ``heightMap``, in document order. Tolerant: entries that are not objects and
+    values that are not strings (``null`` removes a binding) are skipped."""
+    surfaces = look.get("surfaces") if isinstance(look, dict) else None
+    out = []
+    for name, entry in (surfaces.items() if isinstance(surfaces, dict) else ()):
+        for key in ("normalMap", "heightMap"):
+            p = entry.get(key) if isinstance(entry, dict) else None
+            if isinstance(p, str):
+                out.append((name, key, p))
+    return out
+
+
+def _pointer_token(key: str) -> str:
+    """``key`` as one JSON pointer reference token (RFC 6901: '~' -> '~0', '/' -> '~1')."""
+    return key.replace("~", "~0").replace("/", "~1")
 
 
 def _to_usd(m: np.ndarray) -> Gf.Matrix4d:
@@ -51,7 +83,8 @@ def _from_usd(m: Gf.Matrix4d) -> np.ndarray:
 
 
 def write_manifest(path: str, man: Manifest, base_look: dict | None) -> None:
-    """Write bundle.usda for ``man``; ``base_look`` (a Look dict) is embedded as JSON text."""
+    """Write bundle.usda for ``man``; ``base_look`` (a Look dict) is embedded as JSON text and
+    ``man.base_look_maps`` (when not None) as the asset dictionary ``baseLookMaps``."""
     layer = Sdf.Layer.CreateAnonymous(".usda")
     stage = Usd.Stage.Open(layer)
     UsdGeom.SetStageMetersPerUnit(stage, man.meters_per_unit)
@@ -71,6 +104,8 @@ def write_manifest(path: str, man: Manifest, base_look: dict | None) -> None:
     }
     if base_look is not None:
         data["baseLook"] = json.dumps(base_look, sort_keys=True)
+    if man.base_look_maps is not None:
+        data["baseLookMaps"] = {k: Sdf.AssetPath(v) for k, v in sorted(man.base_look_maps.items())}
     layer.customLayerData = {"relight": data}
 
     cam = UsdGeom.Camera.Define(stage, "/Bundle/Camera")
@@ -123,7 +158,8 @@ def write_manifest(path: str, man: Manifest, base_look: dict | None) -> None:
         if s.height_map:
             a("relight:heightMap", Sdf.ValueTypeNames.Asset, custom=True).Set(Sdf.AssetPath(s.height_map))
             a("relight:heightScale", Sdf.ValueTypeNames.Float, custom=True).Set(float(s.height_scale))
-    layer.Export(str(path))
+    # usd-core's Export reports a full disk as a flood of TfErrors; the checked writer says it in one line
+    write_text(path, layer.ExportToString())
 
 
 # --------------------------------------------------------------------------------------------
@@ -152,6 +188,30 @@ def _asset(v: Any) -> str | None:
 
 def _int(v: Any) -> int | None:
     return int(v) if isinstance(v, int) and not isinstance(v, bool) else None
+
+
+def _number(v: Any) -> float | None:
+    """A scalar of any USD numeric type (half, float, double, an integer type) widened to float;
+    None for anything else (bool, string, token, arrays), bundle.md §4.3."""
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+
+
+_VEC3 = (Gf.Vec3f, Gf.Vec3d, Gf.Vec3h, Gf.Vec3i)
+_VEC2 = (Gf.Vec2f, Gf.Vec2d, Gf.Vec2h, Gf.Vec2i)
+
+
+def _color(v: Any) -> tuple[float, float, float] | None:
+    """A three-component value of any USD numeric type (color3f, double3, int3, ...) widened to
+    floats; None for anything else (bundle.md §4.3)."""
+    return tuple(float(c) for c in v) if isinstance(v, _VEC3) else None
+
+
+def _vec2_array(v: Any) -> np.ndarray | None:
+    """An array of two-component values of any USD numeric type (double2[], float2[], ...) as
+    float64 [N, 2]; None for anything else (bundle.md §4.3)."""
+    if not isinstance(v, (Vt.Vec2dArray, Vt.Vec2fArray, Vt.Vec2hArray, Vt.Vec2iArray)):
+        return None
+    return np.array([[p[0], p[1]] for p in v], dtype=np.float64).reshape(-1, 2)
 
 
 def _attr(prim: Usd.Prim, name: str) -> Any:
@@ -248,6 +308,10 @@ def _parse_manifest(path: str, P: _Parse) -> tuple[Manifest | None, dict | None,
         P.add("RB-MAN-003", field="features", detail="missing or not string[]")
     else:
         features = list(feats_v)
+        dupes = sorted({f for f in features if features.count(f) > 1})
+        if dupes:
+            P.add("RB-MAN-003", Location(file=_M, pointer="/customLayerData/relight/features"), field="features",
+                  detail=f"lists {dupes} more than once; each feature appears at most once")
         for f in features:
             if f not in FEATURES:
                 P.add("RB-FEA-001", found=f, known=sorted(FEATURES))
@@ -307,15 +371,20 @@ def _parse_manifest(path: str, P: _Parse) -> tuple[Manifest | None, dict | None,
     bl = data.get("baseLook")
     if bl is not None:
         try:
-            base_look = json.loads(bl) if isinstance(bl, str) else None
-        except ValueError as e:
-            P.add("RB-PKG-005", Location(file=_M, pointer="/customLayerData/relight/baseLook"), path="baseLook", detail=str(e))
+            base_look = parse_look_text(bl) if isinstance(bl, str) else None
+        except LookTextError as e:  # look.md §1 and §8: not JSON is RB-PKG-005, the rest the look's rules
+            if e.syntax:
+                P.add("RB-PKG-005", Location(file=_M, pointer="/customLayerData/relight/baseLook"), path="baseLook", detail=e.detail)
+            else:
+                P.add(e.code, Location(file=f"{_M}#baseLook", pointer=e.pointer), pointer=e.pointer, detail=e.detail)
         if base_look is None and not isinstance(bl, str):
             P.add("RB-MAN-003", field="baseLook", detail="not a JSON string")
         elif base_look is not None and not isinstance(base_look, dict):
             P.add("RB-LOOK-001", Location(file=_M, pointer="/customLayerData/relight/baseLook"), pointer="/",
                   detail=f"the base look is a JSON {type(base_look).__name__}, not an object")
             base_look = None
+    base_look_maps = _parse_base_look_maps(data.get("baseLookMaps"), base_look, bl is None or base_look is not None,
+                                           minor, P)
 
     camera = _parse_camera(stage, P)
     lights, pools, mixed = _parse_lights(stage, P)
@@ -326,9 +395,53 @@ def _parse_manifest(path: str, P: _Parse) -> tuple[Manifest | None, dict | None,
         spec_version=ver, features=features, resolution=resolution, ss_geometry=sg, ss_uv=su,
         page_size=ints["pageSize"], precision=precision, files=files, camera=camera, lights=lights,
         surfaces=surfaces, meters_per_unit=float(mpu), up_axis=str(up), light_pool_files=pools,
-        mixed_pages=mixed, extra={k: data[k] for k in set(data) - KNOWN_KEYS},
+        mixed_pages=mixed, base_look_maps=base_look_maps, extra={k: data[k] for k in set(data) - KNOWN_KEYS},
     )
     return man, base_look, P.findings
+
+
+def _parse_base_look_maps(v: Any, base_look: dict | None, look_readable: bool, minor: int,
+                          P: _Parse) -> dict[str, str] | None:
+    """customLayerData relight.baseLookMaps (bundle.md §4.2): a dictionary from each map path string
+    of the base look to an ``asset`` value, the file it names. Checks the types (RB-MAN-003), the
+    values' paths (RB-PKG-003) and that the keys are exactly the base look's map paths (RB-PKG-007);
+    without the field, a 1.1 bundle whose base look binds maps gets RB-PKG-008. The key check is
+    skipped when a base look is present but unreadable (already reported): its paths are unknown."""
+    used = base_look_map_paths(base_look)
+    if v is None:
+        if used and minor >= 1:
+            P.add("RB-PKG-008", Location(file=_M, pointer="/customLayerData/relight"),
+                  count=len({p for _, _, p in used}))
+        return None
+    if not isinstance(v, dict):
+        P.add("RB-MAN-003", field="baseLookMaps", detail="not a dictionary")
+        return None
+    out: dict[str, str] = {}
+    unusable: set[str] = set()
+    for key, value in v.items():
+        loc = Location(file=_M, pointer=f"/customLayerData/relight/baseLookMaps/{_pointer_token(key)}")
+        if not isinstance(value, Sdf.AssetPath):
+            P.add("RB-MAN-003", loc, field=f"baseLookMaps[{key!r}]",
+                  detail="not an asset value (USD's packaging tools see and relocate only asset values)")
+            unusable.add(key)
+        elif asset_path_problem(value.path):
+            P.add("RB-PKG-003", loc, path=value.path)
+            unusable.add(key)
+        else:
+            out[key] = value.path
+    if not look_readable:
+        return out
+    keys = {p for _, _, p in used}
+    for name, member, p in used:
+        # a path string that leaves the bundle is RB-PKG-003 (bundle.md §3), reported with the base look
+        if p not in out and p not in unusable and not asset_path_problem(p):
+            P.add("RB-PKG-007", Location(file=f"{_M}#baseLook", pointer=f"/surfaces/{_pointer_token(name)}/{member}"),
+                  detail=f"no entry for the base look's map path {p!r} (surface {name!r} {member})")
+            unusable.add(p)
+    for key in sorted(set(v) - keys):
+        P.add("RB-PKG-007", Location(file=_M, pointer=f"/customLayerData/relight/baseLookMaps/{_pointer_token(key)}"),
+              detail=f"entry {key!r} is not a map path of the base look")
+    return out
 
 
 def _parse_camera(stage: Usd.Stage, P: _Parse) -> Camera | None:
@@ -343,7 +456,7 @@ def _parse_camera(stage: Usd.Stage, P: _Parse) -> Camera | None:
     except Exception as e:
         P.add("RB-CAM-002", loc, field="transform", found=str(e))
         return None
-    if not np.all(np.isfinite(xf)) or abs(np.linalg.det(xf[:3, :3])) < 1e-300:
+    if not np.all(np.isfinite(xf)) or np.linalg.det(xf[:3, :3]) == 0:
         P.add("RB-CAM-002", loc, field="transform", found="singular or non-finite")
     proj = cam.GetProjectionAttr().Get()
     if proj != UsdGeom.Tokens.perspective:
@@ -352,11 +465,11 @@ def _parse_camera(stage: Usd.Stage, P: _Parse) -> Camera | None:
     ha = cam.GetHorizontalApertureAttr().Get()
     va = cam.GetVerticalApertureAttr().Get()
     for name, v in (("focalLength", fl), ("horizontalAperture", ha), ("verticalAperture", va)):
-        if not _finite(v) or v <= 0:
+        if _number(v) is None or not math.isfinite(v) or v <= 0:
             P.add("RB-CAM-002", loc, field=name, found=v)
     cr = cam.GetClippingRangeAttr().Get()
-    return Camera(xf, float(fl or 0), float(ha or 0), float(va or 0),
-                  (float(cr[0]), float(cr[1])) if cr is not None else (0.01, 1e4))
+    return Camera(xf, _number(fl) or 0.0, _number(ha) or 0.0, _number(va) or 0.0,
+                  (float(cr[0]), float(cr[1])) if isinstance(cr, _VEC2) else (0.01, 1e4))
 
 
 def _parse_lights(stage: Usd.Stage, P: _Parse) -> tuple[list[Light], dict[int, str], dict[int, int]]:
@@ -390,21 +503,36 @@ def _parse_lights(stage: Usd.Stage, P: _Parse) -> tuple[list[Light], dict[int, s
         if scale is None:
             P.add("RB-LIT-005", loc, detail=why)
         light = Light(name=prim.GetName(), shape=shape, transform=xf, samples=np.zeros((0, 2)))
+
+        def number(attr: Usd.Attribute, fallback: float) -> float:
+            """bundle.md §4.3: any numeric scalar type; another type is RB-MAN-003 (then the fallback)."""
+            v = attr.Get()
+            x = _number(v)
+            if x is None:
+                P.add("RB-MAN-003", loc, field=attr.GetName(), detail=f"is {v!r}, expected a number (float)")
+                return fallback
+            return x
+
         if shape == "disk":
-            light.radius = float(lx.GetRadiusAttr().Get())
+            light.radius = number(lx.GetRadiusAttr(), 0.5)
             if not _finite(light.radius) or light.radius <= 0:
                 P.add("RB-LIT-002", loc, field="inputs:radius", found=light.radius)
         else:
-            light.width = float(lx.GetWidthAttr().Get())
-            light.height = float(lx.GetHeightAttr().Get())
+            light.width = number(lx.GetWidthAttr(), 1.0)
+            light.height = number(lx.GetHeightAttr(), 1.0)
             for n, v in (("inputs:width", light.width), ("inputs:height", light.height)):
                 if not _finite(v) or v <= 0:
                     P.add("RB-LIT-002", loc, field=n, found=v)
         col = lx.GetColorAttr().Get()
-        light.color = tuple(float(c) for c in col) if col is not None else (1.0, 1.0, 1.0)
-        light.intensity = float(lx.GetIntensityAttr().Get())
-        light.exposure = float(lx.GetExposureAttr().Get())
-        light.normalize = bool(lx.GetNormalizeAttr().Get())
+        light.color = _color(col) or (1.0, 1.0, 1.0)
+        if _color(col) is None:
+            P.add("RB-MAN-003", loc, field="inputs:color", detail=f"is {col!r}, expected a color3f")
+        light.intensity = number(lx.GetIntensityAttr(), 1.0)
+        light.exposure = number(lx.GetExposureAttr(), 0.0)
+        nz = lx.GetNormalizeAttr().Get()
+        if not isinstance(nz, (bool, int)):
+            P.add("RB-MAN-003", loc, field="inputs:normalize", detail=f"is {nz!r}, expected a bool")
+        light.normalize = bool(nz) if isinstance(nz, (bool, int)) else False
         if not _finite(*light.color) or min(light.color) < 0:
             P.add("RB-LIT-003", loc, field="inputs:color", found=light.color)
         if not _finite(light.intensity) or light.intensity < 0:
@@ -417,7 +545,10 @@ def _parse_lights(stage: Usd.Stage, P: _Parse) -> tuple[list[Light], dict[int, s
             idx = -1
         light.index = int(idx)
         smp = _attr(prim, "relight:samples")
-        samples = np.array([[s[0], s[1]] for s in smp], dtype=np.float64).reshape(-1, 2) if smp is not None else np.zeros((0, 2))
+        samples = _vec2_array(smp) if smp is not None else np.zeros((0, 2))
+        if samples is None:
+            P.add("RB-MAN-003", loc, field="relight:samples", detail=f"is {smp!r}, expected double2[]")
+            samples = np.zeros((0, 2))
         light.samples = samples
         if samples.shape[0] < 1:
             P.add("RB-SMP-001", loc, found=samples.shape[0])
@@ -427,6 +558,12 @@ def _parse_lights(stage: Usd.Stage, P: _Parse) -> tuple[list[Light], dict[int, s
             P.add("RB-SMP-003", loc, index=k, found=tuple(float(v) for v in samples[k]))
         else:
             _check_samples_inside(light, loc, P)
+        if _finite(*light.color, light.intensity, light.exposure) and min(light.color) >= 0 <= light.intensity:
+            bad_radiance = light_radiance_problem(shape, light.radius, light.width, light.height, light.color,
+                                                  light.intensity, light.exposure, light.normalize, xf,
+                                                  samples.shape[0])
+            if bad_radiance is not None:
+                P.add("RB-LIT-007", loc, field=bad_radiance[0], found=bad_radiance[1], detail=bad_radiance[2])
         vis = _attr(prim, "relight:visibility")
         mp = _attr(prim, "relight:mixedPages")
         mixed[light.index] = _int(mp) if _int(mp) is not None and mp >= 0 else 0
@@ -468,29 +605,33 @@ def _parse_surfaces(stage: Usd.Stage, P: _Parse) -> list[Surface]:
     scope = stage.GetPrimAtPath("/Bundle/Surfaces")
     for prim in (scope.GetChildren() if scope else []):
         loc = Location(file=_M, prim=str(prim.GetPath()))
+        if not prim.IsA(UsdGeom.Scope):  # bundle.md §7: the analogue of RB-LIT-004 for surfaces
+            P.add("RB-SRF-001", loc, detail=f"of a prim of type {prim.GetTypeName() or 'none'!r} are not read: "
+                  "every child of /Bundle/Surfaces must be a Scope")
+            continue
         sid = _attr(prim, "relight:surfaceId")
         if _int(sid) is None:
             P.add("RB-SRF-001", loc, detail=f"relight:surfaceId is {sid!r}, expected an int >= 1")
             continue
         mat = Material()
-        bc = _attr(prim, "relight:baseColor")
-        if bc is None or len(bc) != 3:
+        bc = _color(_attr(prim, "relight:baseColor"))
+        if bc is None:
             P.add("RB-MAN-003", loc, field="relight:baseColor", detail="missing or not color3f")
         else:
-            mat.base_color = tuple(float(c) for c in bc)
+            mat.base_color = bc
         for key, attr in (("reflectivity", "relight:reflectivity"), ("r0", "relight:r0"), ("shininess", "relight:shininess")):
-            v = _attr(prim, attr)
-            if not isinstance(v, (int, float)) or isinstance(v, bool):
+            v = _number(_attr(prim, attr))
+            if v is None:
                 P.add("RB-MAN-003", loc, field=attr, detail="missing or not float")
             else:
-                setattr(mat, key, float(v))
-        if not _finite(*mat.base_color) or min(mat.base_color) < 0:
+                setattr(mat, key, v)
+        if not _finite(*mat.base_color) or min(mat.base_color) < 0 or max(mat.base_color) > LOOK_FACTOR_MAX:
             P.add("RB-SRF-004", loc, field="baseColor", found=mat.base_color)
         for key in ("reflectivity", "r0"):
             v = getattr(mat, key)
             if not _finite(v) or not 0 <= v <= 1:
                 P.add("RB-SRF-004", loc, field=key, found=v)
-        if not _finite(mat.shininess) or mat.shininess < 0:
+        if not _finite(mat.shininess) or not 0 <= mat.shininess <= SHININESS_MAX:
             P.add("RB-SRF-004", loc, field="shininess", found=mat.shininess)
         s = Surface(prim.GetName(), int(sid), mat)
         for key, attr in (("normal_map", "relight:normalMap"), ("height_map", "relight:heightMap")):
@@ -505,7 +646,7 @@ def _parse_surfaces(stage: Usd.Stage, P: _Parse) -> list[Surface]:
             P.add("RB-LOOK-004", loc, name=s.name)
         hs = _attr(prim, "relight:heightScale")
         if hs is not None:
-            if not isinstance(hs, (int, float)) or isinstance(hs, bool) or not math.isfinite(hs):
+            if _number(hs) is None or not math.isfinite(hs):
                 P.add("RB-MAN-003", loc, field="relight:heightScale", detail=f"is {hs!r}, expected a finite float")
             else:
                 s.height_scale = float(hs)

@@ -123,6 +123,10 @@ class Manifest:
     up_axis: str = "Y"
     light_pool_files: dict[int, str] = field(default_factory=dict)
     mixed_pages: dict[int, int] = field(default_factory=dict)
+    #: customLayerData relight.baseLookMaps (spec 1.1, bundle.md §4.2): each map path string of the
+    #: base look -> the bundle-relative file it names. None when the field is absent (a 1.0 bundle):
+    #: then the strings are the file paths themselves.
+    base_look_maps: dict[str, str] | None = None
     extra: dict[str, object] = field(default_factory=dict)
 
     @property
@@ -144,6 +148,14 @@ class Manifest:
 
     def light_by_name(self, name: str) -> Light | None:
         return next((l for l in self.lights if l.name == name), None)
+
+    def base_look_file(self, key: str) -> str | None:
+        """The bundle-relative file a base-look map path string names (bundle.md §4.2): its
+        ``baseLookMaps`` entry, or the string itself when the bundle has no ``baseLookMaps``.
+        None when ``baseLookMaps`` exists but lacks the key (RB-PKG-007)."""
+        if self.base_look_maps is None:
+            return key
+        return self.base_look_maps.get(key)
 
 
 @dataclass

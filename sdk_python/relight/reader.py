@@ -176,6 +176,10 @@ def _decode(b: Bundle, rel: str, hdr: ExrHeader, ctx: _Ctx) -> dict[str, np.ndar
         ctx.add("RB-MEM-001", Location(file=rel), what=rel, need=hdr.nbytes(), limit=b.memory_limit)
         return None
     try:
+        size = b.source.size(rel)  # the whole file is read: a file padded far past its header is refused first
+        if size > b.memory_limit:
+            ctx.add("RB-MEM-001", Location(file=rel), what=f"{rel} (file size)", need=size, limit=b.memory_limit)
+            return None
         return read_channels(b.source.read(rel), hdr)
     except (ExrFormatError, OSError) as e:
         ctx.add("RB-PKG-005", Location(file=rel), path=rel, detail=str(e))

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import lzma
 import os
 import zipfile
+import zlib
 from pathlib import Path
 
 from .format import MANIFEST_NAME
@@ -13,6 +15,12 @@ __all__ = ["Source", "DirSource", "UsdzSource", "open_source", "HEADER_PROBE_BYT
 #: Bytes read to parse an EXR header; headers of bundle parts are a few KB (a page table for 200
 #: lights has 400 channel entries, ~8 KB), so 1 MiB bounds the read with a wide margin.
 HEADER_PROBE_BYTES = 1 << 20
+#: Every way zipfile fails on a damaged member: a bad header or CRC (BadZipFile), a compression
+#: method it does not know (NotImplementedError), broken deflate / LZMA / bzip2 data (zlib.error,
+#: LZMAError, OSError, EOFError), an encrypted member (RuntimeError), a bad offset (ValueError).
+#: The reader turns each into RB-PKG-005 for that member (bundle.md §2.2).
+MEMBER_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, EOFError, OSError, NotImplementedError,
+                 RuntimeError, zlib.error, lzma.LZMAError)
 
 
 class Source:
@@ -43,6 +51,10 @@ class DirSource(Source):
         self._real_root = os.path.realpath(self.root)
 
     def _path(self, rel: str) -> str:
+        try:  # an unpaired surrogate (from a JSON string) names no file; os.* would raise ValueError
+            os.fsencode(rel)
+        except UnicodeEncodeError:
+            raise FileNotFoundError(ascii(rel)) from None
         p = os.path.realpath(os.path.join(self.root, rel))
         # Defence in depth beside RB-PKG-003: a symlink inside the bundle must not escape it either.
         if os.path.commonpath([p, self._real_root]) != self._real_root:
@@ -89,8 +101,8 @@ class UsdzSource(Source):
             raise FileNotFoundError(rel)
         try:
             return self._zip.read(rel)
-        except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, EOFError, OSError) as e:
-            raise OSError(f"corrupt package member {rel!r}: {e}") from e
+        except MEMBER_ERRORS as e:
+            raise OSError(f"corrupt package member {rel!r}: {type(e).__name__}: {e}") from e
 
     def head(self, rel: str, n: int = HEADER_PROBE_BYTES) -> bytes:
         if rel not in self._names:
@@ -98,8 +110,8 @@ class UsdzSource(Source):
         try:
             with self._zip.open(rel) as f:
                 return f.read(n)
-        except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, EOFError, OSError) as e:
-            raise OSError(f"corrupt package member {rel!r}: {e}") from e
+        except MEMBER_ERRORS as e:
+            raise OSError(f"corrupt package member {rel!r}: {type(e).__name__}: {e}") from e
 
     def size(self, rel: str) -> int:
         return self._names[rel].file_size

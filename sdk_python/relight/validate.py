@@ -18,8 +18,9 @@ from .format import (
     PARALLEL_LIMIT, UNIT_TOLERANCE, class_channel,
 )
 from .look import check_look
-from .manifest import asset_path_problem
-from .maps import MapError, load_height_map, load_normal_map
+from .manifest import asset_path_problem, base_look_map_paths
+from .limits import MAX_MAP_FILE_BYTES
+from .maps import MapError, MapTooLarge, load_height_map, load_normal_map
 from .model import PAGE_MIXED, Manifest
 from .reader import (
     Bundle, _Ctx, _parse, check_memory, load_beauty, load_geometry, load_light_visibility,
@@ -113,10 +114,16 @@ def _check_usdz(src: UsdzSource, rep: Report) -> None:
     infos = src.infos()
     if infos and infos[0].filename != MANIFEST_NAME:
         rep.add("RB-PKG-006", Location(file=src.root), path=infos[0].filename, detail=f"the first file must be {MANIFEST_NAME}")
+    size = os.path.getsize(src.root)
     with open(src.root, "rb") as f:
         for info in infos:
             if info.compress_type != zipfile.ZIP_STORED:
                 rep.add("RB-PKG-006", Location(file=info.filename), path=info.filename, detail="is compressed; usdz members must be stored")
+            # A damaged central directory can point anywhere: check the offset before seeking.
+            if not 0 <= info.header_offset <= size - 30:
+                rep.add("RB-PKG-006", Location(file=info.filename), path=info.filename,
+                        detail=f"local header offset {info.header_offset} lies outside the {size}-byte file")
+                continue
             f.seek(info.header_offset + 26)
             name_len, extra_len = np.frombuffer(f.read(4), dtype="<u2")
             start = info.header_offset + 30 + int(name_len) + int(extra_len)
@@ -135,12 +142,12 @@ def _referenced(b: Bundle) -> dict[str, str]:
         for p in (s.normal_map, s.height_map):
             if p:
                 refs[p] = f"surface {s.name}"
-    for name, s in ((b.base_look or {}).get("surfaces") or {}).items():
-        if isinstance(s, dict):
-            for key in ("normalMap", "heightMap"):
-                p = s.get(key)
-                if isinstance(p, str):
-                    refs[os.path.normpath(p).replace(os.sep, "/")] = f"baseLook surface {name}"
+    for name, _key, p in base_look_map_paths(b.base_look):
+        rel = m.base_look_file(p)
+        if rel is not None:
+            refs[os.path.normpath(rel).replace(os.sep, "/")] = f"baseLook surface {name}"
+    for key, rel in (m.base_look_maps or {}).items():
+        refs.setdefault(os.path.normpath(rel).replace(os.sep, "/"), f"baseLookMaps[{key!r}]")
     return refs
 
 
@@ -209,8 +216,9 @@ def _half_position_ratio(m: Manifest, P: np.ndarray, cov: np.ndarray) -> tuple[f
 
 
 def _check_ids(m: Manifest, ids: np.ndarray, rel: str, rep: Report) -> None:
-    declared = np.array(sorted({s.surface_id for s in m.surfaces} | {0}), dtype=np.uint32)
-    bad = ~np.isin(ids, declared)
+    # int64: a declared id may be negative (RB-SRF-001, reported by the parser) and no uint32
+    declared = np.array(sorted({s.surface_id for s in m.surfaces} | {0}), dtype=np.int64)
+    bad = ~np.isin(ids.astype(np.int64), declared)
     if bad.any():
         for sid in np.unique(ids[bad])[:8]:
             where = ids == sid
@@ -296,7 +304,9 @@ def _check_looks(b: Bundle, rep: Report) -> None:
             maps[s.height_map] = ("height", s.height_scale)
     if b.base_look is not None:
         where = f"{MANIFEST_NAME}#baseLook"
-        # schema-valid here: it was checked (and reported) once in validate()
+        # schema-valid here: it was checked (and reported) once in validate(). Each map path string
+        # names its file through baseLookMaps when the bundle has it (bundle.md §4.2); a string
+        # without an entry was reported by the manifest parser (RB-PKG-007).
         for name, s in (b.base_look.get("surfaces") or {}).items():
             for key, kind in (("normalMap", "normal"), ("heightMap", "height")):
                 p = s.get(key)
@@ -304,17 +314,24 @@ def _check_looks(b: Bundle, rep: Report) -> None:
                     continue
                 if asset_path_problem(p):
                     rep.add("RB-PKG-003", Location(file=where, pointer=f"/surfaces/{name}/{key}"), path=p)
-                else:
-                    maps[p] = (kind, float(s.get("heightScale", 1.0)))
+                elif m.base_look_file(p) is not None:
+                    maps[m.base_look_file(p)] = (kind, float(s.get("heightScale", 1.0)))
     for rel, (kind, scale) in sorted(maps.items()):
         if not b.source.exists(rel):
             rep.add("RB-PKG-002", Location(file=rel), path=rel)
             continue
         try:
+            size = b.source.size(rel)
+            if size > MAX_MAP_FILE_BYTES:  # bundle.md §12: refused before it is read
+                rep.add("RB-MEM-001", Location(file=rel), what=f"map {rel}", need=size, limit=MAX_MAP_FILE_BYTES)
+                continue
             data = b.source.read(rel)
             if kind == "normal":
                 load_normal_map(data, rel)
             else:
                 load_height_map(data, rel, scale)
+        except MapTooLarge as e:
+            rep.add("RB-MEM-001", Location(file=rel), what=f"map {rel} ({e.texels} texels)", need=e.need_bytes,
+                    limit=e.limit_bytes)
         except (MapError, OSError) as e:
             rep.add("RB-LOOK-003", Location(file=rel), path=rel, detail=str(e))

@@ -1,16 +1,17 @@
 """Write a Relight Bundle atomically.
 
-Everything is written into a temporary sibling directory, the manifest last, then renamed into
-place: a killed process leaves at most a ``.NAME.partial-*`` directory without a manifest, which
-never validates, and never a half-written bundle under the requested name.
+Everything is written into a temporary folder beside the destination (relight.files.atomic_output),
+the manifest last, every part checked as it is written (read back, compared) and synced, then
+renamed into place (an existing bundle is swapped atomically where the OS can). A killed process
+leaves at most a ``.relight-partial-*`` folder, removed by the next write into the same folder, and
+never a half-written bundle under the requested name; a failed write (a full disk) raises
+relight.files.OutputError and leaves the destination as it was.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,8 @@ from .format import (
     SPEC_VERSION, UV_CHANNELS, UV_FILE, WORD_CHANNEL, class_channel, page_channel, pool_file,
 )
 from .exrio import write_exr
-from .manifest import asset_path_problem, write_manifest
+from .files import atomic_output, write_bytes
+from .manifest import asset_path_problem, base_look_map_paths, write_manifest
 from .model import BundleData, Manifest
 
 __all__ = ["write_bundle", "features_of"]
@@ -79,20 +81,8 @@ def write_bundle(path: str | os.PathLike, data: BundleData, overwrite: bool = Fa
     dest = Path(path)
     if dest.exists() and not overwrite:
         raise FileExistsError(f"{dest} exists; pass overwrite=True (CLI: --force) to replace it")
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.partial-", dir=dest.parent))
-    try:
+    with atomic_output(dest, kind="dir", overwrite=overwrite) as tmp:
         _write_parts(tmp, data)
-        if dest.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old-", dir=dest.parent))
-            os.rename(dest, old / "b")
-            os.rename(tmp, dest)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, dest)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return dest
 
 
@@ -148,13 +138,17 @@ def _write_parts(root: Path, data: BundleData) -> None:
         files["beauty"] = BEAUTY_FILE
     for rel, blob in data.maps.items():
         (root / rel).parent.mkdir(parents=True, exist_ok=True)
-        (root / rel).write_bytes(blob)
+        write_bytes(root / rel, blob)
 
+    # Every base-look map path also as an asset value (bundle.md §4.2, baseLookMaps), so that USD's
+    # packaging tools, which rewrite asset values only, relocate those maps too.
+    look_maps = sorted({p for _, _, p in base_look_map_paths(data.base_look)})
     man = Manifest(
         spec_version=SPEC_VERSION, features=features_of(data), resolution=(w, h),
         ss_geometry=data.ss_geometry, ss_uv=data.ss_uv, page_size=p, precision=dict(data.precision),
         files=files, camera=data.camera, lights=data.lights, surfaces=data.surfaces,
         meters_per_unit=data.meters_per_unit, up_axis=data.up_axis, light_pool_files=pools, mixed_pages=mixed,
+        base_look_maps={p: p for p in look_maps} if look_maps else None,
     )
     # The manifest goes last: without it the temporary directory is not a bundle at all.
     write_manifest(str(root / MANIFEST_NAME), man, json.loads(json.dumps(data.base_look)) if data.base_look else None)

@@ -189,7 +189,7 @@ def test_killed_writer_never_leaves_a_valid_bundle(tmp_path: Path) -> None:
 def test_newer_minor_is_read_and_unknown_fields_ignored(written: Path, tmp_path: Path, data) -> None:
     b = tmp_path / "b"
     shutil.copytree(written, b)
-    edit_text(b, 'string specVersion = "1.0.0"', 'string specVersion = "1.3.2"')
+    edit_text(b, f'string specVersion = "{relight.SPEC_VERSION}"', 'string specVersion = "1.3.2"')
     edit_text(b, "int ssUV = 2", 'int ssUV = 2\n            dictionary sparkle = { int level = 3 }')
     bundle = relight.open_bundle(b)
     _assert_same(bundle, data)
@@ -202,7 +202,7 @@ def test_newer_minor_is_read_and_unknown_fields_ignored(written: Path, tmp_path:
 def test_other_majors_and_bad_versions_are_refused(written: Path, tmp_path: Path, version: str, code: str) -> None:
     b = tmp_path / "b"
     shutil.copytree(written, b)
-    edit_text(b, 'string specVersion = "1.0.0"', f'string specVersion = "{version}"')
+    edit_text(b, f'string specVersion = "{relight.SPEC_VERSION}"', f'string specVersion = "{version}"')
     with pytest.raises(relight.RelightError) as e:
         relight.open_bundle(b)
     assert e.value.code == code

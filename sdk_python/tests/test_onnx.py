@@ -133,7 +133,7 @@ def test_look_changes_and_errors(tmp_path: Path) -> None:
     assert e.value.code == "RB-LOOK-002"
     with pytest.raises(relight.RelightError) as e:
         r.render({"relightLook": "1.0", "surfaces": {"Left": {"normalMap": str(tmp_path / "none.png")}}})
-    assert e.value.code == "RB-PKG-002"
+    assert e.value.code == "RB-LOOK-003"  # a look's own map, not a bundle file (look.md §8), as the torch renderer
     (tmp_path / "bad.png").write_bytes(b"\x89PNG not a png")
     with pytest.raises(relight.RelightError) as e:
         r.render({"relightLook": "1.0", "surfaces": {"Left": {"normalMap": str(tmp_path / "bad.png")}}})

@@ -129,4 +129,5 @@ def test_the_installed_entry_point(room: Path, tmp_path: Path) -> None:
     bad.write_text(json.dumps({"relightLook": "1.0", "surfaces": {"Ceiling": {}}}))
     no = subprocess.run([sys.executable, "-m", "relight.cli", "render", str(room), "--look", str(bad), "--mode",
                          "direct", "-o", str(tmp_path / "n.exr")], capture_output=True, text=True)
-    assert no.returncode != 0 and "RB-LOOK-002" in no.stderr and not (tmp_path / "n.exr").exists()
+    assert no.returncode != 0 and not (tmp_path / "n.exr").exists()
+    assert no.stderr.splitlines()[0].startswith("RB-LOOK-002: relight render: "), no.stderr  # the refusal line

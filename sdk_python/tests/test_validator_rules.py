@@ -15,6 +15,7 @@ import pytest
 import relight
 from relight.codes import RULES, Severity
 from relight.format import WORD_CHANNEL
+from relight.imageio import write_png
 from relight.model import NO_PAGE
 
 from minimal import minimal_bundle_data
@@ -136,9 +137,9 @@ def _wrong_pool_height(ch):
 
 # (rule, kind, argument...) — kind "text": edit bundle.usda; "exr": rewrite one EXR; "fn": custom.
 TEXT_CASES = {
-    "RB-VER-001": ('string specVersion = "1.0.0"', 'string specVersion = "one"'),
-    "RB-VER-002": ('string specVersion = "1.0.0"', 'string specVersion = "2.0.0"'),
-    "RB-VER-003": ('string specVersion = "1.0.0"', 'string specVersion = "1.7.0"'),
+    "RB-VER-001": (f'string specVersion = "{relight.SPEC_VERSION}"', 'string specVersion = "one"'),
+    "RB-VER-002": (f'string specVersion = "{relight.SPEC_VERSION}"', 'string specVersion = "2.0.0"'),
+    "RB-VER-003": (f'string specVersion = "{relight.SPEC_VERSION}"', 'string specVersion = "1.7.0"'),
     "RB-VER-004": ('int ssUV = 2', 'int ssUV = 2\n            string futureField = "x"'),
     "RB-PKG-003": ("@gbuffer/geometry.exr@", "@../geometry.exr@"),
     "RB-MAN-001": ('defaultPrim = "Bundle"', 'defaultPrim = "Nope"'),
@@ -149,6 +150,7 @@ TEXT_CASES = {
     "RB-CAM-003": ("int2 resolution = (8, 6)", "int2 resolution = (0, 6)"),
     "RB-LIT-002": ("float inputs:radius = 0.3", "float inputs:radius = -0.3"),
     "RB-LIT-003": ("float inputs:intensity = 10", "float inputs:intensity = -10"),
+    "RB-LIT-007": ("float inputs:exposure = 0", "float inputs:exposure = 65"),
     "RB-LIT-004": ("bool inputs:normalize = 1", "bool inputs:normalize = 1\n            bool inputs:enableColorTemperature = 1"),
     "RB-LIT-005": ("( (1, 0, 0, 0), (0, 1, 0, 0), (0, 0, 1, 0), (0.2, 0, 2, 1) )", "( (2, 0, 0, 0), (0, 1, 0, 0), (0, 0, 1, 0), (0.2, 0, 2, 1) )"),
     "RB-LIT-006": ("int relight:lightIndex = 0", "int relight:lightIndex = 3"),
@@ -160,6 +162,7 @@ TEXT_CASES = {
     "RB-VIS-008": ("int pageSize = 4", "int pageSize = 0"),
     "RB-LOOK-001": ("""'{"relightLook": "1.0"}'""", """'{"relightLook": "1.0", "surfaces": {"Left": {"shininess": -1}}}'"""),
     "RB-LOOK-002": ("""'{"relightLook": "1.0"}'""", """'{"relightLook": "1.0", "surfaces": {"Ceiling": {}}}'"""),
+    "RB-LOOK-005": ("""'{"relightLook": "1.0"}'""", """'{"relightLook": "1.0", "relightLook": "1.0"}'"""),
     "RB-LOOK-004": ("""'{"relightLook": "1.0"}'""", """'{"relightLook": "1.0", "surfaces": {"Left": {"normalMap": "maps/a.png", "heightMap": "maps/b.png"}}}'"""),
     "RB-FEA-001": ('"visibility:paged"]', '"visibility:paged", "light:sphere"]'),
     "RB-FEA-003": ('"light:disk", ', ''),
@@ -260,6 +263,21 @@ def _custom_cases() -> dict[str, Callable[[Path], Path]]:
         edit_text(b, '"light:disk", ', '"light:disk", "maps:normal", ')
         return b
 
+    def _base_look_binds_a_map(b: Path) -> None:
+        (b / "maps").mkdir()
+        write_png(b / "maps" / "tiles.png", np.full((4, 4, 3), (128, 128, 255), np.uint8))
+        edit_text(b, """'{"relightLook": "1.0"}'""", """'{"relightLook": "1.0", "surfaces": {"Left": {"normalMap": "maps/tiles.png"}}}'""")
+        edit_text(b, '"light:disk", ', '"light:disk", "maps:normal", ')
+
+    def pkg007(b: Path) -> Path:
+        _base_look_binds_a_map(b)
+        edit_text(b, "dictionary files = {", 'dictionary baseLookMaps = {\n                asset "maps/other.png" = @maps/tiles.png@\n            }\n            dictionary files = {')
+        return b
+
+    def pkg008(b: Path) -> Path:
+        _base_look_binds_a_map(b)  # as a 1.1 bundle without baseLookMaps
+        return b
+
     def vis005b(b: Path) -> Path:
         edit_exr(b, POOL, _wrong_pool_height)
         return b
@@ -270,14 +288,15 @@ def _custom_cases() -> dict[str, Callable[[Path], Path]]:
 
     return {
         "RB-PKG-001": pkg001, "RB-PKG-002": pkg002, "RB-PKG-004": pkg004, "RB-PKG-005": pkg005,
-        "RB-PKG-006": pkg006, "RB-LIT-001": lit001, "RB-SMP-001": smp001, "RB-SMP-002": smp002,
+        "RB-PKG-006": pkg006, "RB-PKG-007": pkg007, "RB-PKG-008": pkg008, "RB-LIT-001": lit001, "RB-SMP-001": smp001, "RB-SMP-002": smp002,
         "RB-SMP-003": smp003, "RB-SRF-003": srf003, "RB-GB-009": gb009, "RB-BTY-002": bty002,
         "RB-LOOK-003": look003, "RB-VIS-005": vis005b, "RB-MEM-001": mem001,
     }
 
 
 CUSTOM = _custom_cases()
-RUNTIME_ONLY = {"RB-FEA-002", "RB-BTY-003"}  # runtime refusals, not bundle defects: test_format.py, test_onnx.py
+RUNTIME_ONLY = {"RB-FEA-002", "RB-BTY-003",  # runtime refusals, not bundle defects: test_format.py, test_onnx.py
+                "RB-SHD-001"}  # an image beyond float32: test_robustness.py
 
 
 def test_every_rule_has_a_case() -> None:

@@ -36,6 +36,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from relight.files import atomic_output, write_text
+
 __all__ = ["Setting", "ScenePoint", "DEFAULT_SETTINGS", "QUICK_SETTINGS", "DEFAULT_REF_SPP", "LOOKS", "interior_mask",
            "masked_metrics", "run_scene_bench", "add_bench_scenes_command"]
 
@@ -261,7 +263,7 @@ def run_scene_bench(out_dir: str | os.PathLike, scenes: list[str] | None = None,
               "emitter sampling only, relight BSDF, two independent halves"}, "seconds": time.perf_counter() - t_start,
               "points": [asdict(p) for p in points], "pictures": pictures, "compiled": compile}
     out.mkdir(parents=True, exist_ok=True)
-    (out / "scenes.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
+    write_text(out / "scenes.json", json.dumps(result, indent=2, default=float) + "\n")
     write_csv(out / "scenes.csv", points, _CSV_FIELDS)
     _plot(out / "scenes.png", points, device)
     return result
@@ -306,7 +308,8 @@ def _plot(path: Path, points: list[ScenePoint], device: str) -> None:
     fig.suptitle("relight bench-scenes: time against error on the baked demo scenes "
                  "(labels: geometry/UV SS, light samples)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -346,13 +349,16 @@ def _picture(path: Path, scene: str, look: str, ref: np.ndarray, mask: np.ndarra
         ax.axis("off")
     fig.suptitle(f"{scene}, look '{look}': interior pixels (others black)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
 
 
 def _cmd_bench_scenes(a: argparse.Namespace) -> int:
+    from relight.files import check_output
     from relight.render.renderer import _resolve_device
 
+    check_output(a.output, "-o", kind="dir")
     _resolve_device(a.device)
     table = QUICK_SETTINGS if a.quick else DEFAULT_SETTINGS
     scenes = [s.strip() for s in a.scenes.split(",") if s.strip()] if a.scenes else list(table)
@@ -363,13 +369,15 @@ def _cmd_bench_scenes(a: argparse.Namespace) -> int:
     from relight.render.bench import scenes_report
 
     text = scenes_report(result)
-    Path(a.output, "scenes.txt").write_text(text + "\n")
+    write_text(Path(a.output, "scenes.txt"), text + "\n")
     print(text)
     print(f"wrote {Path(a.output) / 'scenes.json'}, scenes.csv, scenes.txt, scenes.png, " + ", ".join(result["pictures"]))
     return 0
 
 
 def add_bench_scenes_command(sub: argparse._SubParsersAction) -> None:
+    from relight.cli import device_arg
+
     p = sub.add_parser("bench-scenes", help="benchmark: renderer time and error against Mitsuba on the baked demo scenes",
                        description=__doc__.split("\n\n")[0] + " Writes scenes.json/csv/txt/png; "
                        "`relight bench --scenes DIR/scenes.json` adds them to the bench report.")
@@ -378,7 +386,7 @@ def add_bench_scenes_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ref-spp", type=int, default=0, help="reference samples per pixel (default per scene: "
                    + ", ".join(f"{k} {v}" for k, v in DEFAULT_REF_SPP.items()) + "; quick 512)")
     p.add_argument("--repeats", type=int, default=3, help="timed renders per point")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--device", default="cpu", type=device_arg, help="cpu, cuda or cuda:N")
     p.add_argument("--quick", action="store_true", help="two settings per scene (a smoke run)")
     p.add_argument("--compile", choices=("on", "off"), default="on", help="torch.compile the kernels")
     p.add_argument("-o", "--output", default="out/bench", help="output folder")

@@ -22,8 +22,11 @@ def _split_ids(text: str) -> list[str]:
 
 
 def _cmd_bake(a: argparse.Namespace) -> int:
+    from relight.files import check_output
+
     from .bake import BakeOptions, bake, parse_precision, parse_samples
 
+    check_output(a.output, "-o", kind="dir")
     o = BakeOptions(samples=parse_samples(a.samples), ss_geometry=a.ss_geometry, ss_uv=a.ss_uv,
                     page_size=a.page_size, precision=parse_precision(a.precision), beauty_spp=a.beauty_spp,
                     max_depth=a.max_depth, seed=a.seed, progress=not a.quiet, validate=not a.no_validate)
@@ -38,8 +41,11 @@ def _cmd_bake(a: argparse.Namespace) -> int:
 
 
 def _cmd_reference(a: argparse.Namespace) -> int:
+    from relight.files import check_output
+
     from .reference import ReferenceOptions, render_reference, write_reference
 
+    check_output(a.output, "-o", suffix=".exr")
     o = ReferenceOptions(spp=a.spp, direct_only=a.direct_only, max_depth=a.max_depth, seed=a.seed,
                          progress=not a.quiet)
     img = render_reference(a.scene, a.look, o, surfaces=_split_ids(a.surfaces) if a.surfaces else None)
@@ -49,8 +55,12 @@ def _cmd_reference(a: argparse.Namespace) -> int:
 
 
 def _cmd_compare(a: argparse.Namespace) -> int:
+    from relight.files import check_output
+
     from .compare import compare_images, format_metrics, metrics_json, read_rgb_exr, write_heatmap
 
+    if a.heatmap:
+        check_output(a.heatmap, "--heatmap", suffix=".png")
     m, heat = compare_images(read_rgb_exr(a.a), read_rgb_exr(a.b), with_flip=not a.no_flip)
     if a.heatmap and heat is not None:
         write_heatmap(a.heatmap, heat)
@@ -60,8 +70,11 @@ def _cmd_compare(a: argparse.Namespace) -> int:
 
 
 def _cmd_maps(a: argparse.Namespace) -> int:
+    from relight.files import check_output
+
     from .mapgen import KINDS, write_maps
 
+    check_output(a.output, "-o", kind="dir")
     kinds = [k.strip() for k in a.kind.split(",")] if a.kind else list(KINDS)
     idx = write_maps(a.output, kinds, size=a.size, seed=a.seed, formats=tuple(f.strip() for f in a.formats.split(",")))
     print(f"wrote {len(idx['maps'])} map sets ({a.size}x{a.size}) to {a.output}: {', '.join(idx['maps'])}")
@@ -69,8 +82,11 @@ def _cmd_maps(a: argparse.Namespace) -> int:
 
 
 def _cmd_import_aovs(a: argparse.Namespace) -> int:
+    from relight.files import check_output
+
     from .aovs import import_aovs
 
+    check_output(a.output, "-o", kind="dir")
     r = import_aovs(a.passes, a.shadows, a.description, a.output, page_size=a.page_size, naming=a.naming,
                     overwrite=a.force, progress=not a.quiet)
     print(f"wrote {r}")

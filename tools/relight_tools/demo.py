@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from relight.files import write_text
+
 __all__ = ["run_demo", "demo_look", "DEMO_LOOKS", "SCENES", "WALLS"]
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,7 +63,7 @@ def run_demo(out: Path, size: str = "tiny", beauty_spp: int = 1024) -> Path:
     res = bake(scene, ["Floor", *WALLS], bundle, BakeOptions(beauty_spp=beauty_spp), overwrite=True)
     timings["bake (Mitsuba)"] = time.perf_counter() - t
     rep = validate(bundle)
-    (out / "validation.txt").write_text(rep.to_text() + "\n")
+    write_text(out / "validation.txt", rep.to_text() + "\n")
     if not rep.ok:
         raise RuntimeError("the demo bundle does not validate:\n" + rep.to_text())
     usdz = pack(bundle, out / f"{SCENES[size]}.usdz")
@@ -81,7 +83,7 @@ def run_demo(out: Path, size: str = "tiny", beauty_spp: int = 1024) -> Path:
     rows = []
     for i, (title, kind, over) in enumerate(tqdm(DEMO_LOOKS, desc="looks", unit="look")):
         look = demo_look(kind, over, maps_dir.resolve(), scale=2.0)
-        (out / f"look{i}.json").write_text(json.dumps(look, indent=2) + "\n")
+        write_text(out / f"look{i}.json", json.dumps(look, indent=2) + "\n")
         t0 = time.perf_counter()
         img = r.render(look, "delta")
         ms = (time.perf_counter() - t0) * 1e3
@@ -95,10 +97,10 @@ def run_demo(out: Path, size: str = "tiny", beauty_spp: int = 1024) -> Path:
         figures.append((name, f"{title}: torch {ms:.0f} ms, onnx {ms_onnx:.0f} ms, max |torch - onnx| {diff:.1e}", kind))
         rows.append({"look": title, "map": kind, "torch_ms": ms, "onnx_ms": ms_onnx, "max_abs_torch_minus_onnx": diff})
     info = bundle_info(r.bundle)
-    (out / "demo.json").write_text(json.dumps({"bundle": str(bundle), "timings_s": timings, "looks": rows,
-                                               "bake": res.timings}, indent=2) + "\n")
+    write_text(out / "demo.json", json.dumps({"bundle": str(bundle), "timings_s": timings, "looks": rows,
+                                              "bake": res.timings}, indent=2) + "\n")
     page = out / "index.html"
-    page.write_text(_html(SCENES[size], figures, format_info(info), rep.to_text(), timings, str(usdz.name)))
+    write_text(page, _html(SCENES[size], figures, format_info(info), rep.to_text(), timings, str(usdz.name)))
     print(format_info(info))
     for row in rows:
         print(f"  {row['look']:<26} torch {row['torch_ms']:7.0f} ms   onnx {row['onnx_ms']:7.0f} ms   "

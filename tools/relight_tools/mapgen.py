@@ -291,6 +291,7 @@ def write_maps(out_dir: str | os.PathLike, kinds: list[str] | None = None, size:
                formats: tuple[str, ...] = ("png", "exr")) -> dict:
     """Write the files of every kind to ``out_dir``; returns the ``maps.json`` index (also written)."""
     from relight.exrio import write_exr
+    from relight.files import write_text
     from relight.imageio import write_png
 
     kinds = list(kinds or KINDS)
@@ -319,5 +320,5 @@ def write_maps(out_dir: str | os.PathLike, kinds: list[str] | None = None, size:
         write_png(out / f"{k}_mask.png", (m.mask * 255).astype(np.uint8))
         files.update(albedo=f"{k}_albedo.png", mask=f"{k}_mask.png")
         index["maps"][k] = {"heightScale": m.height_scale, "files": files}
-    (out / "maps.json").write_text(json.dumps(index, indent=2) + "\n")
+    write_text(out / "maps.json", json.dumps(index, indent=2) + "\n")  # last: the index of complete files
     return index

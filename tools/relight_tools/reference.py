@@ -80,6 +80,9 @@ def render_reference(scene_path: str | os.PathLike, look: str | os.PathLike | di
     else:
         doc = look or {}
     path = os.path.abspath(os.fspath(scene_path))
+    if not os.path.isfile(path):  # before Mitsuba's parser, whose error is a RuntimeError
+        raise SceneError(path, None, "scene file not found" if not os.path.exists(path) else "not a file",
+                         "give a Mitsuba 3 scene XML file")
     look_surfaces = dict(doc.get("surfaces") or {})
     if surfaces is None:
         probe = mi.load_file(path, optimize=False)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import platform
 import statistics
@@ -17,6 +18,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from relight.files import atomic_output, check_output, write_text
 
 __all__ = ["run_onnx_bench", "add_commands"]
 
@@ -91,11 +94,12 @@ def run_onnx_bench(out: Path, quick: bool = False, repeats: int = 3) -> dict:
                   "ops": sorted({n.op_type for n in model.graph.node})},
         "repeats": repeats, "rows": rows,
     }
-    (out / "onnx_vs_torch.json").write_text(json.dumps(result, indent=2) + "\n")
-    with open(out / "onnx_vs_torch.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_text(out / "onnx_vs_torch.json", json.dumps(result, indent=2) + "\n")
+    f = io.StringIO(newline="")
+    w = csv.DictWriter(f, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    write_text(out / "onnx_vs_torch.csv", f.getvalue())
     _plot(out / "onnx_vs_torch.png", rows)
     print(f"graph: {graph_bytes} bytes, {len(model.graph.node)} nodes, opset {model.opset_import[0].version}; "
           f"wrote {out}/onnx_vs_torch.{{json,csv,png}}")
@@ -127,7 +131,8 @@ def _plot(path: Path, rows: list[dict]) -> None:
     ax.legend()
     ax.set_title("relight: ONNX runtime vs torch renderer, same machine, same run")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
 
 
@@ -136,4 +141,4 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     b.add_argument("-o", "--output", default="out/bench-onnx", help="output folder")
     b.add_argument("--quick", action="store_true", help="one small scene (seconds)")
     b.add_argument("--repeats", type=int, default=3, help="timed renders per point after one warm-up")
-    b.set_defaults(fn=lambda a: (run_onnx_bench(Path(a.output), a.quick, a.repeats), 0)[1])
+    b.set_defaults(fn=lambda a: (run_onnx_bench(check_output(a.output, "-o", kind="dir"), a.quick, a.repeats), 0)[1])

@@ -3,25 +3,22 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
+
+from relight.files import check_output, write_bytes
 
 __all__ = ["add_commands"]
 
 
 def _export(a: argparse.Namespace) -> int:
-    import onnx
-
     from .graph import GRAPH_FEATURES, build_graph
 
     unknown = sorted(set(a.features or []) - set(GRAPH_FEATURES))
     if unknown:
         raise ValueError(f"--features {unknown} are not supported by the graph; it supports {list(GRAPH_FEATURES)}")
+    out = check_output(a.output, "-o", suffix=".onnx")
     model = build_graph()
-    out = Path(a.output)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(out.suffix + ".partial")
-    onnx.save(model, str(tmp))
-    tmp.replace(out)
+    blob = model.SerializeToString()  # what onnx.save writes for a graph without external data
+    write_bytes(out, blob, "-o")
     ops = sorted({n.op_type for n in model.graph.node})
     print(f"wrote {out}: {out.stat().st_size} bytes, {len(model.graph.node)} nodes, opset "
           f"{model.opset_import[0].version}, ops {', '.join(ops)}")

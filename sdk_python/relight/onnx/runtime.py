@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import os
-from pathlib import Path
 
 import numpy as np
 import onnx
@@ -18,18 +17,37 @@ import onnxruntime as ort
 
 from ..errors import Location, RelightError
 from ..features import require_features
-from ..look import ResolvedLook, SurfaceLook, load_look, resolve_look
-from ..maps import MapError, load_height_map, load_normal_map
+from ..limits import check_finite_image
+from ..look import ResolvedLook, SurfaceLook, load_look, read_map_file, resolve_look
+from ..maps import MapError, MapTooLarge, load_height_map, load_normal_map
 from ..model import NO_PAGE, PAGE_LIT, PAGE_MIXED
 from ..reader import Bundle, open_bundle
+from ..threads import choose_threads
 from ..validate import validate
 from .graph import GRAPH_FEATURES, build_graph
 
-__all__ = ["OnnxRenderer", "light_samples", "DEFAULT_CHUNK_ELEMENTS"]
+__all__ = ["OnnxRenderer", "light_samples", "session_options", "DEFAULT_CHUNK_ELEMENTS"]
 
 #: Subsample x sample pairs per graph call: the graph's widest tensors are [S, K, 3] float32, so
 #: 2^21 pairs keep each at 24 MiB and the whole call well under 1 GiB of intermediates.
 DEFAULT_CHUNK_ELEMENTS = 1 << 21
+
+
+def session_options(threads: int | None = None, spinning: bool = False) -> ort.SessionOptions:
+    """onnxruntime session options of the renderer: ``threads`` intra-op threads
+    (:func:`relight.threads.choose_threads`: explicit, else RELIGHT_NUM_THREADS, else
+    OMP_NUM_THREADS, else the usable physical cores less one, at most 8); one inter-op thread with sequential execution (the graph is one
+    chain of operators per chunk, with no independent branches worth running side by side); and
+    no spin-waiting unless ``spinning`` (a spinning pool thread burns the time slice its partners
+    need on a busy CPU, see relight.threads)."""
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = choose_threads(threads)
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    flag = "1" if spinning else "0"
+    so.add_session_config_entry("session.intra_op.allow_spinning", flag)
+    so.add_session_config_entry("session.inter_op.allow_spinning", flag)
+    return so
 
 
 def light_samples(b: Bundle, look: ResolvedLook | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
@@ -75,11 +93,17 @@ class OnnxRenderer:
     bundle: a path or an opened :class:`relight.Bundle`. providers: onnxruntime execution providers
     (default ["CPUExecutionProvider"]; "CUDAExecutionProvider" where a GPU is present).
     model: an exported graph file (``relight export-onnx``); built in memory when omitted.
+    threads: intra-op threads of the session (None: RELIGHT_NUM_THREADS, else OMP_NUM_THREADS, else
+    the usable physical cores less one, at most 8; ValueError for a count that is not a whole number from 1 to 1024);
+    spinning: let idle pool threads spin-wait (faster on an otherwise idle CPU, far slower on a
+    busy one; default off). The options used are :attr:`session_options`.
     """
 
     def __init__(self, bundle: Bundle | str | os.PathLike, providers: list[str] | None = None,
                  model: str | os.PathLike | None = None, chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
-                 validate_bundle: bool = True) -> None:
+                 validate_bundle: bool = True, threads: int | None = None, spinning: bool = False) -> None:
+        self.session_options = session_options(threads, spinning)
+        self.threads = self.session_options.intra_op_num_threads
         self.bundle = bundle if isinstance(bundle, Bundle) else open_bundle(bundle)
         m = self.bundle.manifest
         if validate_bundle:
@@ -94,7 +118,8 @@ class OnnxRenderer:
             raise ValueError(f"onnxruntime execution provider(s) {missing} not available here; "
                              f"available: {ort.get_available_providers()}")
         proto = onnx.load(str(model)) if model is not None else build_graph()
-        self.session = ort.InferenceSession(proto.SerializeToString(), providers=providers)
+        self.session = ort.InferenceSession(proto.SerializeToString(), sess_options=self.session_options,
+                                            providers=providers)
         self.chunk_elements = chunk_elements
         self._maps: dict[tuple, np.ndarray] = {}
         self._base: np.ndarray | None = None
@@ -112,7 +137,8 @@ class OnnxRenderer:
         uy, ux = rows * su // S, cols * su // S
         g, u = b.geometry(), b.uv()
         gid = g.surface_id[gy, gx]
-        covered = (gid != 0) & (gid == u.surface_id[uy, ux])
+        # shading.md §11: a subsample at the camera position (x = 0) has no w_o and contributes 0
+        covered = (gid != 0) & (gid == u.surface_id[uy, ux]) & g.P[gy, gx].any(axis=-1)
         self.flat_index = np.flatnonzero(covered)
         gy, gx, uy, ux = gy[covered], gx[covered], uy[covered], ux[covered]
         row_of = {s.surface_id: i for i, s in enumerate(m.surfaces)}
@@ -152,6 +178,11 @@ class OnnxRenderer:
         self.words = words[lit]
         self.shape = (H, W)
 
+    def clear_cache(self) -> None:
+        """Forget D(base) of delta mode: the next delta render shades the base look again
+        (benchmarks time full renders this way). Decoded maps stay cached."""
+        self._base = None
+
     # -- looks ---------------------------------------------------------------------------------
     def resolve(self, look: ResolvedLook | dict | str | os.PathLike | None) -> ResolvedLook:
         """A look file path, a look dict (paths relative to the working directory), a ResolvedLook,
@@ -180,12 +211,12 @@ class OnnxRenderer:
             return None
         key = (path, sl.in_bundle, bool(sl.height_map), sl.height_scale)
         if key not in self._maps:
-            try:
-                data = self.bundle.read_file(path) if sl.in_bundle else Path(path).read_bytes()
-            except (OSError, FileNotFoundError) as e:
-                raise RelightError("RB-PKG-002", Location(file=path), path=path) from e
+            data = read_map_file(self.bundle, path, sl.in_bundle, Location(file=path))
             try:
                 t = load_height_map(data, path, sl.height_scale) if sl.height_map else load_normal_map(data, path)
+            except MapTooLarge as e:
+                raise RelightError("RB-MEM-001", Location(file=path), what=f"map {path} ({e.texels} texels)",
+                                   need=e.need_bytes, limit=e.limit_bytes) from e
             except MapError as e:
                 raise RelightError("RB-LOOK-003", Location(file=path), path=path, detail=str(e)) from e
             self._maps[key] = t
@@ -207,7 +238,7 @@ class OnnxRenderer:
             t = self._map(sl, s.name)
             color[i] = mat.base_color
             params[i] = (mat.reflectivity, mat.r0, mat.shininess, 0.0 if t is None else 1.0)
-            th = math.radians(sl.uv_rotation_deg)
+            th = math.radians(math.fmod(float(sl.uv_rotation_deg), 360.0))  # shading.md §4: reduced exactly first
             uvt[i] = (sl.uv_scale[0], sl.uv_scale[1], math.cos(th), math.sin(th), sl.uv_offset[0], sl.uv_offset[1])
             if t is not None:
                 mmap[i] = (offset, t.shape[1], t.shape[0])
@@ -244,6 +275,7 @@ class OnnxRenderer:
         rl = self.resolve(look)
         d = self.direct(rl)
         if mode == "direct":
+            check_finite_image(d)  # RB-SHD-001: never return a non-finite image
             return d
         b = self.bundle
         if "composite:delta" not in b.manifest.features:
@@ -251,4 +283,6 @@ class OnnxRenderer:
                                detail=f"features are {b.manifest.features}")
         if self._base is None:
             self._base = self.direct(self.base_look())
-        return b.beauty() + (d - self._base)
+        img = b.beauty() + (d - self._base)
+        check_finite_image(img)
+        return img

@@ -12,7 +12,13 @@ spec/shading.md the fast path is tested against), ``metrics`` (PSNR, relative MS
 ``bench`` + ``benchscene`` (``relight bench``), ``cli`` (``relight render``, ``relight bench``).
 """
 
-from .renderer import SUPPORTED_FEATURES, Renderer, RenderStats
-from .shading import combine_weights, pair_sums
+from relight.threads import prefer_passive_wait
+
+# Before torch loads GNU OpenMP: its pool threads wait passively unless the user chose otherwise
+# (spinning waits make renders 20-100x slower on a busy CPU; see relight.threads).
+prefer_passive_wait()
+
+from .renderer import SUPPORTED_FEATURES, Renderer, RenderStats  # noqa: E402
+from .shading import combine_weights, pair_sums  # noqa: E402
 
 __all__ = ["Renderer", "RenderStats", "SUPPORTED_FEATURES", "pair_sums", "combine_weights"]

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import math
 import os
@@ -46,6 +47,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from relight.files import atomic_output, write_text
 from relight.reader import declared_bytes
 
 from .benchscene import room_scene
@@ -250,7 +252,11 @@ def _cpu_model() -> str:
 def environment(device: str) -> dict:
     """Where a benchmark ran: CPU model and count, torch version and threads, Python, the device
     (and the GPU's name on CUDA)."""
-    env = {"cpu": _cpu_model(), "torch": torch.__version__, "threads": torch.get_num_threads(),
+    from relight.threads import choose_threads, openmp_wait_policy
+
+    # the renderers' own count (relight.threads: RELIGHT_NUM_THREADS or the usable cores), fixed for the run
+    env = {"cpu": _cpu_model(), "torch": torch.__version__, "threads": choose_threads(),
+           "wait_policy": openmp_wait_policy(),
            "python": platform.python_version(), "device": device}
     if device.startswith("cuda"):
         env["gpu"] = torch.cuda.get_device_name(torch.device(device))
@@ -384,7 +390,7 @@ def run_bench(plan: Plan, out_dir: str | os.PathLike, progress: bool = True) -> 
                                "visibility, same shading model: the converged estimator of the same model "
                                "(Monte Carlo error only); for error against Mitsuba on the baked demo scenes see "
                                "relight bench-scenes (--scenes)")}
-    (out / "bench.json").write_text(json.dumps(result, indent=2, default=float))
+    write_text(out / "bench.json", json.dumps(result, indent=2, default=float))
     write_csv(out / "bench.csv", points, _CSV_FIELDS)
     _plot(out / "bench.png", points, plan)
     return result
@@ -405,12 +411,13 @@ def write_csv(path: Path, points: list, fields: list[str]) -> None:
             return "x".join(map(str, v))
         return "" if v is None else v
 
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        for p in points:
-            d = asdict(p)
-            w.writerow({k: cell(d[k]) for k in fields})
+    f = io.StringIO(newline="")
+    w = csv.DictWriter(f, fieldnames=fields)
+    w.writeheader()
+    for p in points:
+        d = asdict(p)
+        w.writerow({k: cell(d[k]) for k in fields})
+    write_text(path, f.getvalue())
 
 
 def _plot(path: Path, points: list[Point], plan: Plan) -> None:
@@ -452,7 +459,8 @@ def _plot(path: Path, points: list[Point], plan: Plan) -> None:
     sizes = "1x1 timed at 808x1080, " if plan.full_time_ss else ""
     fig.suptitle(f"relight bench {plan.name}: speed / accuracy (small scene {w}x{h}, {sizes}numbers = light samples)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -547,8 +555,11 @@ def scenes_report(result: dict) -> str:
 
 
 def cmd_bench(a: argparse.Namespace) -> int:
+    from relight.files import check_output
+
     from .renderer import _resolve_device
 
+    check_output(a.output, "-o", kind="dir")
     _resolve_device(a.device)
     compile_ = {"on": True, "off": False}[a.compile]
     plan = plan_for(a.quick, a.device, compile=compile_, errors=not a.no_error, scale=a.scale)
@@ -566,20 +577,22 @@ def cmd_bench(a: argparse.Namespace) -> int:
     text = report(result)
     if scenes is not None:
         result["scenes"] = scenes
-        (Path(a.output) / "bench.json").write_text(json.dumps(result, indent=2, default=float))
+        write_text(Path(a.output) / "bench.json", json.dumps(result, indent=2, default=float))
         text += "\n\nAccuracy against Mitsuba on the baked demo scenes (from " + a.scenes + "):\n" + scenes_report(scenes)
-    Path(a.output, "bench.txt").write_text(text + "\n")
+    write_text(Path(a.output, "bench.txt"), text + "\n")
     print(text)
     print(f"wrote {Path(a.output) / 'bench.json'}, bench.csv, bench.png, bench.txt")
     return 0
 
 
 def add_bench_command(sub: argparse._SubParsersAction) -> None:
+    from relight.cli import device_arg
+
     p = sub.add_parser("bench", help="benchmark: the seed's Table 5.1/5.2 sweeps, scaling fits, error vs converged",
                        description=__doc__.split("\n\n")[0] + " CPU: bench sizes are reduced (reported as such) and "
                        "full-size figures are extrapolated with a fit over several sizes; CUDA: full size.")
     p.add_argument("--quick", action="store_true", help="a 1-2 minute smoke run (tiny sizes, fewer points)")
-    p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    p.add_argument("--device", default="cpu", type=device_arg, help="cpu, cuda or cuda:N (default cpu)")
     p.add_argument("-o", "--output", default="out/bench", help="output folder (default out/bench)")
     p.add_argument("--compile", choices=("on", "off"), default="on", help="torch.compile the kernel (default on)")
     p.add_argument("--repeats", type=int, default=0, help="timed renders per point (default 5; quick 3)")

@@ -1,17 +1,18 @@
 """``relight render`` and ``relight bench`` (plugin of relight.cli: ``add_commands(subparsers)``).
 
 ``relight render BUNDLE --look LOOK --mode MODE -o OUT.exr`` is also the protocol of the
-conformance runner: on any rejection it exits non-zero with a coded message and writes nothing
-(the image is written to a temporary file beside OUT and renamed only after a successful render).
+conformance runner (conformance/README.md): BUNDLE is a directory or a ``.usdz``; a refused input
+(a RelightError) exits 1 with the refusal line ``RB-XXX-NNN: relight render: ...`` as the first
+line of stderr (printed by relight.cli.main); any other failure (a bad argument, an unwritable
+output) exits non-zero with a message that does not start with a rule id. Nothing is written
+unless the render succeeds (the image goes to a temporary file beside OUT, renamed at the end).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 __all__ = ["add_commands", "cmd_render", "OUTPUT_KINDS"]
@@ -24,41 +25,52 @@ _PNG_NOTE = ("PNG output is tone mapped for viewing with relight.imageio.to_srgb
              "(R, G, B) times 2^EXPOSURE (default 0: unchanged).")
 
 
-def _write_atomic(path: Path, write) -> None:
-    """Write through a temporary file in the target folder, then rename: a failure leaves nothing."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
+#: Largest exposure magnitude in stops: 2^EV must be a normal float32 (exponents -126..127), or
+#: the scale itself is 0 or inf before it meets a pixel.
+MAX_EXPOSURE_EV = 126.0
+
+
+def exposure_arg(text: str) -> float:
+    """argparse type of ``--exposure``: a finite number of stops within +-MAX_EXPOSURE_EV."""
     try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+        ev = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of stops, e.g. 1.5 or -2") from None
+    if not math.isfinite(ev) or abs(ev) > MAX_EXPOSURE_EV:
+        raise argparse.ArgumentTypeError(f"{text!r} is outside [-{MAX_EXPOSURE_EV:g}, {MAX_EXPOSURE_EV:g}] stops; "
+                                         "the image is multiplied by 2^EV")
+    return ev
 
 
 def _write_output(out: Path, kind: str, img, ev: float) -> None:
+    """The image to ``out`` through relight.files.atomic_output: checked, read back, synced, renamed;
+    any failure raises OutputError naming -o and leaves no file."""
     import numpy as np
 
+    from relight.files import atomic_output
     from relight.imageio import to_srgb8, write_exr_rgb, write_png
 
     if kind == ".png":
-        _write_atomic(out, lambda p: write_png(p, to_srgb8(img, ev)))
-    else:
-        scaled = img if ev == 0.0 else (img * np.float32(2.0 ** ev)).astype(np.float32)
-        _write_atomic(out, lambda p: write_exr_rgb(p, scaled))
+        px = to_srgb8(img, ev)
+        with atomic_output(out, "-o") as tmp:
+            write_png(tmp, px)
+        return
+    scaled = img if ev == 0.0 else (img * np.float32(2.0 ** ev)).astype(np.float32)
+    if not np.isfinite(scaled).all():
+        raise ValueError(f"--exposure {ev:g}: the scaled image overflows float32; use a smaller exposure")
+    with atomic_output(out, "-o") as tmp:
+        write_exr_rgb(tmp, scaled)
 
 
 def cmd_render(a: argparse.Namespace) -> int:
-    out = Path(a.output)
+    from relight.files import check_output
+
+    out = check_output(a.output, "-o", suffix=".exr")
     kind = out.suffix.lower()
     if kind not in OUTPUT_KINDS:
-        raise ValueError(f"output {out}: unsupported extension {out.suffix!r}; use .exr (linear float) or .png (sRGB 8-bit)")
-    if out.exists() and out.is_dir():
-        raise ValueError(f"output {out} is a directory")
-    if not math.isfinite(float(a.exposure)):
-        raise ValueError(f"--exposure {a.exposure!r}: must be a finite number of stops")
+        raise ValueError(f"-o {out}: unsupported extension {out.suffix!r}; use .exr (linear float) or .png (sRGB 8-bit)")
+    if a.look is not None and Path(a.look).is_dir():
+        raise ValueError(f"--look {a.look}: is a folder; give a Look JSON file")
     import numpy as np
 
     from .renderer import Renderer
@@ -72,7 +84,7 @@ def cmd_render(a: argparse.Namespace) -> int:
         providers = {"cpu": ["CPUExecutionProvider"], "cuda": ["CUDAExecutionProvider", "CPUExecutionProvider"]}.get(a.device)
         if providers is None:
             raise ValueError(f"--device {a.device!r}: use cpu or cuda")
-        ro = OnnxRenderer(a.bundle, providers=providers)
+        ro = OnnxRenderer(a.bundle, providers=providers, threads=a.threads)
         t0 = time.perf_counter()
         img = ro.render(a.look, a.mode)
         ms = (time.perf_counter() - t0) * 1e3
@@ -81,42 +93,52 @@ def cmd_render(a: argparse.Namespace) -> int:
         _write_output(out, kind, img, float(a.exposure))
         if not a.quiet:
             m = ro.bundle.manifest
-            print(f"wrote {out} ({m.width}x{m.height}, mode {a.mode}, onnxruntime {providers[0]}): render {ms:.1f} ms",
+            print(f"wrote {out} ({m.width}x{m.height}, mode {a.mode}, onnxruntime {providers[0]}, {ro.threads} threads): "
+                  f"render {ms:.1f} ms",
                   file=sys.stderr)
         return 0
-    r = Renderer(a.bundle, device=a.device, compile=compile_)
+    r = Renderer(a.bundle, device=a.device, compile=compile_, threads=a.threads)
     img = r.render(a.look, a.mode)
     if not np.isfinite(img).all():  # never expected (spec §15); refuse rather than write garbage
         raise ValueError(f"render of {a.bundle} produced non-finite values; nothing written")
     _write_output(out, kind, img, float(a.exposure))
     st = r.stats
     if not a.quiet:
-        print(f"wrote {out} ({r.manifest.width}x{r.manifest.height}, mode {a.mode}, {r.device}): "
+        print(f"wrote {out} ({r.manifest.width}x{r.manifest.height}, mode {a.mode}, {r.device}, {r.threads} threads): "
               f"render {st.seconds * 1e3:.1f} ms, {st.pairs / 1e6:.2f} M sample pairs, load {r.load_seconds:.2f} s",
               file=sys.stderr)
     return 0
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
+    from relight.cli import device_arg
+    from relight.threads import MAX_DEFAULT_THREADS, THREADS_ENV, threads_arg
+
     p = sub.add_parser("render", help="re-shade a bundle with a Look (direct or delta mode) to EXR or PNG",
                        description="Render a Look on a bundle (spec/shading.md). " + _PNG_NOTE,
-                       epilog="Exit status 0 on success; 1 with a coded message (e.g. RB-LOOK-002) on any "
-                              "rejected input, in which case nothing is written.")
+                       epilog="Exit status 0 on success; 1 on a rejected input, with the first line of stderr "
+                              "starting with the rule id (e.g. 'RB-LOOK-002: ...'); nothing is written then.")
     p.add_argument("bundle", help="bundle directory, its bundle.usda, or a .usdz")
     p.add_argument("--look", default=None, help="Look JSON file (default: the bundle's base look)")
     p.add_argument("-o", "--output", required=True, help="output image: .exr (linear) or .png (tone mapped)")
     p.add_argument("--mode", choices=("direct", "delta"), default="direct",
                    help="direct: relit direct light only; delta: beauty + D(look) - D(base) (default direct)")
-    p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    p.add_argument("--device", default="cpu", type=device_arg, help="cpu, cuda or cuda:N (default cpu)")
     p.add_argument("--backend", choices=("torch", "onnx"), default="torch",
                    help="torch: relight.render.Renderer; onnx: the exported graph on onnxruntime (relight.onnx)")
-    p.add_argument("--exposure", type=float, default=0.0, metavar="EV",
+    p.add_argument("--exposure", type=exposure_arg, default=0.0, metavar="EV",
                    help="exposure in stops: the image is multiplied by 2^EV before writing (default 0)")
     p.add_argument("--compile", choices=("auto", "on", "off"), default="auto",
                    help="torch.compile the shading kernel (auto: for renders of >= 2e8 sample pairs)")
+    p.add_argument("--threads", type=threads_arg, default=None, metavar="N",
+                   help=f"CPU threads of the renderer (torch intra-op, or the onnxruntime session); default: "
+                        f"${THREADS_ENV}, else $OMP_NUM_THREADS, else the usable physical cores less one, "
+                        f"at least 1 and at most {MAX_DEFAULT_THREADS}")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary line on stderr")
     p.set_defaults(fn=cmd_render)
 
     from .bench import add_bench_command
+    from .contention import add_contention_command
 
     add_bench_command(sub)
+    add_contention_command(sub)

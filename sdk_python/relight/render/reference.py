@@ -18,7 +18,7 @@ import numpy as np
 
 from relight.errors import Location, RelightError
 from relight.look import ResolvedLook, SurfaceLook, load_look, resolve_look
-from relight.maps import load_image
+from relight.maps import map_samples
 from relight.model import PAGE_LIT, PAGE_OCCLUDED
 from relight.reader import Bundle
 
@@ -63,8 +63,8 @@ def height_map_normals_f64(z: np.ndarray, k: float) -> np.ndarray:
             dzdx = (Z[j, (i + 1) % wt] - Z[j, (i - 1) % wt]) / 2.0
             dzdy = (Z[(j - 1) % ht, i] - Z[(j + 1) % ht, i]) / 2.0
             t = np.array([-k * dzdx, -k * dzdy, 1.0])
-            ln = math.sqrt(float(t @ t))
-            out[j, i] = t / ln if (math.isfinite(ln) and ln > 0) else (0.0, 0.0, 1.0)
+            ln = math.sqrt(float(t @ t)) if np.isfinite(t).all() else float("nan")
+            out[j, i] = t / ln if (math.isfinite(ln) and ln > 0) else (0.0, 0.0, 1.0)  # §7: non-finite -> flat
     return out
 
 
@@ -143,14 +143,11 @@ def _load_maps(bundle, look: ResolvedLook) -> dict[str, np.ndarray | None]:
             if sl.in_bundle:
                 raise RelightError("RB-PKG-002", Location(file=path), path=path)
             raise RelightError("RB-LOOK-003", where, path=path, detail="does not exist")
-        try:  # the stored values in OpenImageIO's channel order (alpha unassociated), shading.md §6-§7
-            px = load_image(data, path)
+        try:  # the stored samples §6.1 (PNG) and §6-§7 (EXR channel choice) name
+            px = map_samples(data, path, "normal" if sl.normal_map else "height")
         except Exception as e:
             raise RelightError("RB-LOOK-003", where, path=path, detail=f"does not decode: {e}")
-        if sl.normal_map and px.shape[2] < 3:
-            raise RelightError("RB-LOOK-003", where, path=path, detail=f"a normal map needs 3 channels, has {px.shape[2]}")
-        out[name] = (decode_normal_map_f64(px[..., :3]) if sl.normal_map
-                     else height_map_normals_f64(px[..., 0], sl.height_scale))
+        out[name] = (decode_normal_map_f64(px) if sl.normal_map else height_map_normals_f64(px, sl.height_scale))
     return out
 
 
@@ -163,7 +160,7 @@ def _shade_subsample(x: np.ndarray, N: np.ndarray, T: np.ndarray, uv: np.ndarray
     if tex is None:  # §8
         n = Nh
     else:
-        th = sl.uv_rotation_deg * math.pi / 180.0
+        th = math.fmod(float(sl.uv_rotation_deg), 360.0) * math.pi / 180.0  # shading.md §4
         a = np.array(sl.uv_scale, np.float64)
         o = np.array(sl.uv_offset, np.float64)
         R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
@@ -179,9 +176,11 @@ def _shade_subsample(x: np.ndarray, N: np.ndarray, T: np.ndarray, uv: np.ndarray
     mat = sl.material
     rho = np.array(mat.base_color, np.float64)
     r, R0, s = float(mat.reflectivity), float(mat.r0), float(mat.shininess)
-    wo = -x / math.sqrt(float(x @ x))
-    nwo = float(n @ wo)
     xlen = math.sqrt(float(x @ x))
+    if xlen == 0:
+        return np.zeros(3)  # §11: a subsample at the camera position has no w_o and contributes 0
+    wo = -x / xlen
+    nwo = float(n @ wo)
     Lo = np.zeros(3)
     for light, A, n_l, y, Le, vis in lights.items:
         V = _bits(vis, light.num_samples, gx, gy, P)

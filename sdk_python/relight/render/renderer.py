@@ -28,6 +28,7 @@ import os
 import time
 import warnings
 from collections import OrderedDict
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -37,10 +38,12 @@ import torch
 from relight.errors import Location, RelightError
 from relight.features import require_features
 from relight.format import FEATURES
-from relight.look import ResolvedLook, SurfaceLook, load_look, resolve_look
-from relight.maps import load_height_map, load_normal_map
+from relight.look import ResolvedLook, SurfaceLook, load_look, read_map_file, resolve_look
+from relight.limits import check_finite_image
+from relight.maps import MapTooLarge, load_height_map, load_normal_map
 from relight.model import BundleData, PAGE_LIT, PAGE_MIXED
 from relight.reader import Bundle
+from relight.threads import choose_threads
 from relight.validate import validate as validate_bundle
 
 from .scene import MemoryBundle, Scene, SurfaceData, as_bundle, load_scene
@@ -91,7 +94,8 @@ class RenderStats:
     CUDA: torch.cuda.max_memory_allocated during the render; CPU: peak resident set size of the
     process during the render (VmHWM, Linux), ``work_bytes`` the part above the resident size at
     the start of the render (None where the platform cannot tell). ``max_chunk_pairs``: the largest
-    (subsample x sample) block one kernel call evaluated (bounded by ``chunk_pairs``)."""
+    (subsample x sample) block one kernel call evaluated (bounded by ``chunk_pairs``).
+    ``threads``: torch's intra-op thread count during the render (:attr:`Renderer.threads`)."""
 
     mode: str = "direct"
     seconds: float = 0.0
@@ -103,16 +107,34 @@ class RenderStats:
     work_bytes: int | None = None
     compiled: bool = False
     max_chunk_pairs: int = 0
+    threads: int = 0
 
 
 def _resolve_device(device: str | torch.device) -> torch.device:
-    dev = torch.device(device)
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):  # torch's message lists every device type it knows
+        raise ValueError(f"device {str(device)!r} is not supported; use 'cpu' or 'cuda'") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"device {str(device)!r} was requested but torch.cuda.is_available() is False "
                          f"(torch {torch.__version__}, no usable CUDA GPU or driver); use device 'cpu'")
     if dev.type not in ("cpu", "cuda"):
         raise ValueError(f"device {str(device)!r} is not supported; use 'cpu' or 'cuda'")
     return dev
+
+
+@contextmanager
+def _intra_op_threads(n: int):
+    """torch's intra-op thread count set to ``n`` for the block, the caller's count restored after
+    (torch.set_num_threads is process-wide)."""
+    prev = torch.get_num_threads()
+    if prev != n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if prev != n:
+            torch.set_num_threads(prev)
 
 
 def _rss_status() -> dict[str, int]:
@@ -157,6 +179,10 @@ class Renderer:
             (:func:`relight.render.shading.pair_sums_grouped`); False: per shading subsample, as
             with equal rates (the same sums up to float32 rounding); None: share with the eager
             kernel only (see the comment on share_geometry=None at the top of this module).
+        threads: torch intra-op threads while loading and rendering (set for each render, the
+            caller's count restored after); None = the ``RELIGHT_NUM_THREADS`` environment variable,
+            else ``OMP_NUM_THREADS``, else the usable physical cores, at most 8 (:func:`relight.threads.choose_threads`).
+            ValueError for a count that is not a whole number from 1 to 1024.
 
     Raises RelightError with the rule code for bundles it cannot render (RB-FEA-002 and the
     reader's codes) and for bad Looks (RB-LOOK-001..004).
@@ -165,8 +191,9 @@ class Renderer:
     def __init__(self, bundle: Bundle | MemoryBundle | BundleData | str | os.PathLike, device: str | torch.device = "cpu",
                  *, compile: bool | None = None, chunk_pairs: int | None = None, sample_chunk: int | None = None,
                  tile_subsamples: int | None = None, cache_entries: int = CACHE_ENTRIES, validate: bool = True,
-                 share_geometry: bool | None = None) -> None:
+                 share_geometry: bool | None = None, threads: int | None = None) -> None:
         self.device = _resolve_device(device)
+        self.threads = choose_threads(threads)
         t0 = time.perf_counter()
         self.bundle = as_bundle(bundle)
         man = self.bundle.manifest
@@ -181,7 +208,8 @@ class Renderer:
                     err.args = (f"{first} (and {len(rep.errors) - 1} more error(s): {', '.join(more)})",)
                 raise err
         self.manifest = man
-        self.scene: Scene = load_scene(self.bundle, self.device)
+        with _intra_op_threads(self.threads):
+            self.scene: Scene = load_scene(self.bundle, self.device)
         kind = self.device.type
         self.chunk_pairs = int(chunk_pairs or CHUNK_PAIRS[kind])
         self.sample_chunk = int(sample_chunk or SAMPLE_CHUNK[kind])
@@ -249,7 +277,7 @@ class Renderer:
         if mode == "delta":
             base = self.base_look()
             textures.update(self._textures_for(base))
-        stats = RenderStats(mode=mode, compiled=self.use_compile)
+        stats = RenderStats(mode=mode, compiled=self.use_compile, threads=self.threads)
         self.stats = stats
         cuda = self.device.type == "cuda"
         if cuda:
@@ -260,7 +288,7 @@ class Renderer:
             can_peak = _reset_peak_rss()
             mem0 = _rss_status().get("VmRSS")
         t0 = time.perf_counter()
-        with torch.no_grad():
+        with torch.no_grad(), _intra_op_threads(self.threads):
             direct = self._direct(rl, textures, stats)
             if mode == "delta":
                 if self._base_direct is None:
@@ -280,6 +308,8 @@ class Renderer:
             stats.peak_bytes = st.get("VmHWM")
             stats.work_bytes = None if stats.peak_bytes is None else max(0, stats.peak_bytes - mem0)
         out = img.reshape(self.manifest.height, self.manifest.width, 3)
+        if not bool(torch.isfinite(out).all()):  # RB-SHD-001: never return a non-finite image
+            check_finite_image(out.cpu().numpy())
         return out if as_tensor else out.cpu().numpy()
 
     # ------------------------------------------------------------------------------ combination
@@ -325,7 +355,7 @@ class Renderer:
             try:
                 st = os.stat(path)
                 sig = ("file", st.st_mtime_ns, st.st_size)
-            except OSError:
+            except (OSError, ValueError):  # ValueError: a NUL byte (refused when the map is read)
                 sig = ("missing",)
         return (kind, bool(sl.in_bundle), path, sig, float(sl.height_scale) if kind == "height" else None)
 
@@ -343,20 +373,12 @@ class Renderer:
                 continue
             kind, in_bundle, path = key[0], key[1], key[2]
             where = Location(file=path, pointer=f"/surfaces/{name}/{'normalMap' if kind == 'normal' else 'heightMap'}")
-            try:
-                if in_bundle:
-                    data = self.bundle.read_file(path)
-                else:
-                    with open(path, "rb") as f:
-                        data = f.read()
-            except (FileNotFoundError, KeyError):
-                if in_bundle:  # a referenced file of the bundle (bundle.md §3, look.md §8)
-                    raise RelightError("RB-PKG-002", Location(file=path), path=path)
-                raise RelightError("RB-LOOK-003", where, path=path, detail="does not exist")
-            except OSError as e:
-                raise RelightError("RB-LOOK-003", where, path=path, detail=f"cannot be read: {e}")
+            data = read_map_file(self.bundle, path, in_bundle, where)
             try:
                 tex = load_normal_map(data, path) if kind == "normal" else load_height_map(data, path, key[4])
+            except MapTooLarge as e:
+                raise RelightError("RB-MEM-001", where, what=f"map {path} ({e.texels} texels)", need=e.need_bytes,
+                                   limit=e.limit_bytes)
             except Exception as e:  # any decoder failure (OIIO, shape) is a map that does not decode
                 raise RelightError("RB-LOOK-003", where, path=path, detail=f"does not decode: {e}")
             t = torch.from_numpy(np.ascontiguousarray(tex, np.float32)).to(self.device)

@@ -16,6 +16,7 @@ import torch
 
 from relight.errors import Location, RelightError
 from relight.format import GEOMETRY_FILE, SPEC_VERSION, UV_FILE
+from relight.limits import light_radiance_problem
 from relight.model import PAGE_LIT, PAGE_MIXED, PAGE_OCCLUDED, BundleData, Light, LightVisibility, Manifest
 from relight.reader import Bundle, open_bundle
 
@@ -177,6 +178,11 @@ def as_bundle(bundle: Bundle | MemoryBundle | BundleData | str | os.PathLike) ->
 def light_geometry(light: Light, camera_position: np.ndarray) -> dict[str, np.ndarray | float]:
     """§9 in float64: area A, emitting direction n_l, camera-relative centre c_l and sample
     positions y (float64 [N, 3]), the radiance L_e (before Look multipliers)."""
+    bad = light_radiance_problem(light.shape, light.radius, light.width, light.height, light.color, light.intensity,
+                                 light.exposure, light.normalize, light.transform, len(light.samples))
+    if bad is not None:  # in-memory data is not parsed: the range of bundle.md §6.1 is checked here
+        raise RelightError("RB-LIT-007", Location(prim=f"/Bundle/Lights/{light.name}"), field=bad[0], found=bad[1],
+                           detail=bad[2])
     M = np.asarray(light.transform, dtype=np.float64)
     M3 = M[:3, :3]
     s = float(np.cbrt(np.linalg.det(M3)))
@@ -297,7 +303,10 @@ def load_scene(bundle: Bundle | MemoryBundle, device: torch.device, tile_pixels:
             raise RelightError("RB-SRF-002", Location(file=rel, channel="surface_id", pixel=(int(yx[1]), int(yx[0]))),
                                found=int(ids_[yx[0], yx[1]]), pixel=(int(yx[1]), int(yx[0])), count=int(bad.sum()))
     tile = tile_pixels or max(1, P // sg)
-    lists = _subsample_lists(gid, uid, W, H, sg, su, tile, [s.surface_id for s in man.surfaces])
+    # shading.md §11: a subsample at the camera position (x = 0) has no w_o and contributes 0, like
+    # an uncovered one; dropping it from the lists keeps NaN out of the kernels
+    at_camera = ~np.asarray(geo.P).any(axis=-1)
+    lists = _subsample_lists(np.where(at_camera, 0, gid), uid, W, H, sg, su, tile, [s.surface_id for s in man.surfaces])
     # coverage of the geometry / UV subsamples (used by some covered shading subsample)
     cov_g = np.zeros(gid.size, bool)
     cov_u = np.zeros(uid.size, bool)

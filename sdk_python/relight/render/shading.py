@@ -292,7 +292,9 @@ def perturb_normals(tex: torch.Tensor, uv: torch.Tensor, Nh: torch.Tensor, Tp: t
     Returns:
         float32 [m, 3] unit n; N^ where the combination of §8 step 3 degenerates (§15.6).
     """
-    th = float(rotation_deg) * math.pi / 180.0
+    # §4: reduce the angle exactly (fmod is exact) before converting: a huge finite angle would
+    # overflow theta * pi / 180 (math domain error) or lose every bit of its fraction.
+    th = math.fmod(float(rotation_deg), 360.0) * math.pi / 180.0
     c, s = math.cos(th), math.sin(th)
     u = uv.to(torch.float64)
     su = u[:, 0] * float(scale[0])
