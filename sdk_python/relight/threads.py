@@ -37,7 +37,7 @@ import math
 import os
 import sys
 
-__all__ = ["THREADS_ENV", "MAX_DEFAULT_THREADS", "RESERVED_CORES", "MAX_THREADS", "usable_cpus", "default_threads",
+__all__ = ["THREADS_ENV", "MAX_DEFAULT_THREADS", "RESERVED_CORES", "ONNX_RESERVED_CORES", "MAX_THREADS", "usable_cpus", "default_threads",
            "parse_threads", "threads_arg", "choose_threads", "prefer_passive_wait", "openmp_wait_policy"]
 
 #: The environment variable that sets the thread count when no explicit count is given.
@@ -57,6 +57,11 @@ MAX_DEFAULT_THREADS = 8
 #: against 1.25 s / 1.26 s / 3.28 s with 2 passive threads; a 202x270 room, 64 samples, direct:
 #: 0.81 s / 1.10 s with 1 thread, 0.62 s / 1.47 s with 2.
 RESERVED_CORES = 1
+#: The ONNX runtime's reserve. Its graph runs a few large operators per chunk, so a wake-up per
+#: operator costs little: on the same CPU, tiny bathroom delta, 2 threads without spinning took
+#: 2.28 s and 1 thread 3.9 s on an otherwise idle machine, and beside 2 busy loops 27.9 s against
+#: 40.2 s (``relight bench-contention --backend onnx``), so it uses every usable core.
+ONNX_RESERVED_CORES = 0
 #: Largest explicit count accepted: a sanity bound against typos (each thread has a stack of
 #: several MiB); far above the core count of any one machine relight targets.
 MAX_THREADS = 1024
@@ -121,10 +126,11 @@ def usable_cpus() -> int:
     return max(1, min(n, q) if q else n)
 
 
-def default_threads() -> int:
-    """The default thread count: :func:`usable_cpus` less :data:`RESERVED_CORES` (at least 1), at
-    most :data:`MAX_DEFAULT_THREADS`."""
-    return max(1, min(usable_cpus() - RESERVED_CORES, MAX_DEFAULT_THREADS))
+def default_threads(reserve: int = RESERVED_CORES) -> int:
+    """The default thread count: :func:`usable_cpus` less ``reserve`` cores (at least 1), at most
+    :data:`MAX_DEFAULT_THREADS`. The torch renderer reserves :data:`RESERVED_CORES`; the ONNX
+    runtime reserves none (:data:`ONNX_RESERVED_CORES`)."""
+    return max(1, min(usable_cpus() - reserve, MAX_DEFAULT_THREADS))
 
 
 def parse_threads(value: object, source: str = "threads") -> int:
@@ -157,7 +163,7 @@ def threads_arg(text: str) -> int:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def choose_threads(threads: int | str | None = None) -> int:
+def choose_threads(threads: int | str | None = None, reserve: int = RESERVED_CORES) -> int:
     """The thread count to use: ``threads`` if given, else ``RELIGHT_NUM_THREADS`` if set (and not
     empty), else a valid ``OMP_NUM_THREADS``, else :func:`default_threads` (module docstring).
     ValueError on a bad explicit count or RELIGHT_NUM_THREADS."""
@@ -170,7 +176,7 @@ def choose_threads(threads: int | str | None = None) -> int:
     try:
         return parse_threads(omp, _OMP_THREADS_ENV)
     except ValueError:
-        return default_threads()
+        return default_threads(reserve)
 
 
 def prefer_passive_wait() -> None:

@@ -144,6 +144,18 @@ def test_onnx_session_options_carry_the_count_and_no_spinning(room: Path, monkey
         OnnxRenderer(room, threads=0)
 
 
+def test_onnx_default_reserves_no_core(room: Path, monkeypatch) -> None:
+    pytest.importorskip("onnxruntime", reason="onnxruntime is not installed (pip install 'relight[onnx]')")
+    from relight.onnx.runtime import session_options
+
+    for var in (th.THREADS_ENV, "OMP_NUM_THREADS"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setattr(th, "_physical_cores", lambda cpus: 4)
+    monkeypatch.setattr(th, "_cgroup_quota", lambda: None)
+    assert th.choose_threads() == 4 - th.RESERVED_CORES
+    assert session_options().intra_op_num_threads == 4 - th.ONNX_RESERVED_CORES
+
+
 # ------------------------------------------------------------------------------------------ CLI
 @pytest.mark.parametrize("backend", ["torch", "onnx"])
 def test_render_threads_flag(room: Path, tmp_path: Path, capsys, backend: str) -> None:

@@ -22,7 +22,7 @@ from ..look import ResolvedLook, SurfaceLook, load_look, read_map_file, resolve_
 from ..maps import MapError, MapTooLarge, load_height_map, load_normal_map
 from ..model import NO_PAGE, PAGE_LIT, PAGE_MIXED
 from ..reader import Bundle, open_bundle
-from ..threads import choose_threads
+from ..threads import ONNX_RESERVED_CORES, choose_threads
 from ..validate import validate
 from .graph import GRAPH_FEATURES, build_graph
 
@@ -36,12 +36,12 @@ DEFAULT_CHUNK_ELEMENTS = 1 << 21
 def session_options(threads: int | None = None, spinning: bool = False) -> ort.SessionOptions:
     """onnxruntime session options of the renderer: ``threads`` intra-op threads
     (:func:`relight.threads.choose_threads`: explicit, else RELIGHT_NUM_THREADS, else
-    OMP_NUM_THREADS, else the usable physical cores less one, at most 8); one inter-op thread with sequential execution (the graph is one
+    OMP_NUM_THREADS, else the usable physical cores, at most 8); one inter-op thread with sequential execution (the graph is one
     chain of operators per chunk, with no independent branches worth running side by side); and
     no spin-waiting unless ``spinning`` (a spinning pool thread burns the time slice its partners
     need on a busy CPU, see relight.threads)."""
     so = ort.SessionOptions()
-    so.intra_op_num_threads = choose_threads(threads)
+    so.intra_op_num_threads = choose_threads(threads, ONNX_RESERVED_CORES)
     so.inter_op_num_threads = 1
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     flag = "1" if spinning else "0"
@@ -94,7 +94,7 @@ class OnnxRenderer:
     (default ["CPUExecutionProvider"]; "CUDAExecutionProvider" where a GPU is present).
     model: an exported graph file (``relight export-onnx``); built in memory when omitted.
     threads: intra-op threads of the session (None: RELIGHT_NUM_THREADS, else OMP_NUM_THREADS, else
-    the usable physical cores less one, at most 8; ValueError for a count that is not a whole number from 1 to 1024);
+    the usable physical cores, at most 8; ValueError for a count that is not a whole number from 1 to 1024);
     spinning: let idle pool threads spin-wait (faster on an otherwise idle CPU, far slower on a
     busy one; default off). The options used are :attr:`session_options`.
     """

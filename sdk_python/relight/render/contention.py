@@ -7,7 +7,8 @@ usable core ("loaded"), and reports loaded / idle. Configurations:
 * ``stock``: what a program gets that imports torch before relight and sets nothing: torch's
   default intra-op thread count and GNU OpenMP's default wait (spin about 3 ms, then sleep). For
   ``--backend onnx``: onnxruntime's pool with spinning on. This is the behaviour before issue 11 §6.
-* ``default``: relight's choice (:mod:`relight.threads`): the usable physical cores less one (at least 1, at most 8),
+* ``default``: relight's choice (:mod:`relight.threads`): the usable physical cores less one (at least 1, at most 8;
+  for ``--backend onnx`` all of them),
   and passive waiting.
 * a number N: N threads, with relight's passive waiting.
 
@@ -42,7 +43,9 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from relight.threads import THREADS_ENV, default_threads, parse_threads, usable_cpus
+from relight.threads import (
+    ONNX_RESERVED_CORES, RESERVED_CORES, THREADS_ENV, default_threads, parse_threads, usable_cpus,
+)
 
 __all__ = ["Measurement", "run_contention", "summarize", "report", "add_contention_command", "LOAD_KINDS", "DEFAULT_CONFIGS"]
 
@@ -231,14 +234,14 @@ def _default_bundle(out_dir: Path) -> Path:
     return path
 
 
-def _environment() -> dict:
+def _environment(backend: str) -> dict:
     from .bench import _cpu_model
 
     try:
         load = list(os.getloadavg())
     except OSError:
         load = None
-    return {"cpu": _cpu_model(), "usable_cpus": usable_cpus(), "default_threads": default_threads(),
+    return {"cpu": _cpu_model(), "usable_cpus": usable_cpus(), "default_threads": default_threads(ONNX_RESERVED_CORES if backend == "onnx" else RESERVED_CORES),
             "python": platform.python_version(), "platform": platform.platform(), "loadavg_at_start": load}
 
 
@@ -266,7 +269,7 @@ def run_contention(bundle: str | os.PathLike | None, out_dir: str | os.PathLike,
     if mode is None:
         mode = "delta" if "composite:delta" in b.manifest.features else "direct"
     m = b.manifest
-    env = _environment()
+    env = _environment(backend)
     rows: list[Measurement] = []
     for c in configs:
         spec = {"config": c, "backend": backend, "bundle": str(path), "look": None if look is None else str(look),

@@ -181,7 +181,8 @@ class Renderer:
             kernel only (see the comment on share_geometry=None at the top of this module).
         threads: torch intra-op threads while loading and rendering (set for each render, the
             caller's count restored after); None = the ``RELIGHT_NUM_THREADS`` environment variable,
-            else ``OMP_NUM_THREADS``, else the usable physical cores, at most 8 (:func:`relight.threads.choose_threads`).
+            else ``OMP_NUM_THREADS``, else the usable physical cores less one, at least 1 and at most 8
+            (:func:`relight.threads.choose_threads`).
             ValueError for a count that is not a whole number from 1 to 1024.
 
     Raises RelightError with the rule code for bundles it cannot render (RB-FEA-002 and the
