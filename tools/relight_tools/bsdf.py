@@ -154,7 +154,8 @@ def _make_class(mi: ModuleType) -> type:
             self.s = float(get("shininess", 0.0))
             self.height_scale = float(get("height_scale", 1.0))
             self.uv_scale = (float(get("uv_scale_u", 1.0)), float(get("uv_scale_v", 1.0)))
-            self.uv_rot = math.radians(float(get("uv_rotation_deg", 0.0)))
+            # reduced exactly mod 360 before the conversion, as shading.md §4 says (a huge angle stays exact)
+            self.uv_rot = math.radians(math.fmod(float(get("uv_rotation_deg", 0.0)), 360.0))
             self.uv_offset = (float(get("uv_offset_u", 0.0)), float(get("uv_offset_v", 0.0)))
             for name, v, lo, hi in (("reflectivity", self.r, 0.0, 1.0), ("r0", self.r0, 0.0, 1.0),
                                     ("shininess", self.s, 0.0, math.inf)):

@@ -227,3 +227,12 @@ def test_invalid_parameters_are_refused():
         mi.load_dict({"type": "relight", "reflectivity": 2.0})
     with pytest.raises(Exception, match="not found"):
         mi.load_dict({"type": "relight", "normal_map": "/nonexistent/map.png"})
+
+
+def test_uv_rotation_is_reduced_mod_360_before_radians():
+    """shading.md §4: rotationDeg is reduced exactly modulo 360, so a huge angle keeps its exact
+    residue (360 * 2^40 + 30 degrees is exactly representable, ulp 2^-4, and is 30 degrees)."""
+    mi = mitsuba()
+    huge = 360.0 * 2.0 ** 40 + 30.0
+    b = mi.load_dict({"type": "relight", "uv_rotation_deg": huge})
+    assert b.uv_rot == math.radians(30.0)
