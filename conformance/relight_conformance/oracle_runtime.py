@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
-import tempfile
 
 import numpy as np
 
@@ -61,25 +59,7 @@ def run(bundle_path: str, look_path: str, mode: str) -> np.ndarray:
         raise RelightError("RB-BTY-003", Location(file="bundle.usda", pointer="/customLayerData/relight/features"),
                            detail=f"it declares {sorted(bundle.manifest.features)}")
     look = oracle.load_look_file(look_path, bundle.manifest)
-    img = oracle.render(bundle, look, mode)
-    if not np.isfinite(img).all():
-        y, x = np.argwhere(~np.isfinite(img).all(axis=-1))[0]
-        raise RuntimeError(f"oracle produced a non-finite value at pixel ({x}, {y}); this is an oracle bug")
-    return img
-
-
-def write_atomic(path: str, img: np.ndarray) -> None:
-    """Write the EXR next to ``path`` under a temporary name, then rename it into place."""
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".oracle-", suffix=".exr", dir=folder)
-    os.close(fd)
-    try:
-        write_exr_rgb(tmp, img.astype(np.float32))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    return oracle.render(bundle, look, mode)  # never non-finite: oracle.render refuses (RB-SHD-001)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -91,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     try:
         img = run(a.bundle, a.look, a.mode)
-        write_atomic(a.output, img)
+        write_exr_rgb(a.output, img.astype(np.float32), arg="-o")  # atomic and verified
     except RelightError as e:
         print(e.refusal_line(_PROG), file=sys.stderr)
         return 1

@@ -123,8 +123,10 @@ def read_channels(data: bytes, expect: ExrHeader | None = None) -> dict[str, np.
     return chans
 
 
-def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray], attributes: dict[str, str] | None = None) -> None:
-    """Write a single-part scanline, ZIP-compressed EXR. Arrays are [H, W] of uint32/float16/float32."""
+def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray], attributes: dict[str, str] | None = None,
+              arg: str | None = None) -> None:
+    """Write a single-part scanline, ZIP-compressed EXR. Arrays are [H, W] of uint32/float16/float32.
+    Atomic and verified (relight.files.atomic_output); a failure raises OutputError naming ``arg``."""
     shapes = {a.shape for a in channels.values()}
     if len(shapes) != 1:
         raise ValueError(f"all channels must have one shape, got {shapes}")
@@ -134,7 +136,7 @@ def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray], attribut
     header: dict[str, object] = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     header.update(attributes or {})
     data = {k: np.ascontiguousarray(v) for k, v in channels.items()}
-    with atomic_output(path, verify=lambda p: _verify_exr(p, data)) as tmp:
+    with atomic_output(path, arg, verify=lambda p: _verify_exr(p, data)) as tmp:
         try:
             OpenEXR.File(header, dict(data)).write(str(tmp))  # a copy: the binding replaces the values
         except RuntimeError as e:  # the binding reports I/O failures (a full disk) as RuntimeError

@@ -22,18 +22,18 @@ def to_srgb8(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     return np.round(s * 255.0).astype(np.uint8)
 
 
-def write_png(path: str | os.PathLike, img: np.ndarray, compression: int | None = None) -> None:
+def write_png(path: str | os.PathLike, img: np.ndarray, compression: int | None = None, arg: str | None = None) -> None:
     """Write uint8 or uint16 [H, W] / [H, W, C] (C = 1, 3 or 4) as an 8- or 16-bit PNG;
     ``compression`` is the zlib level (None: OpenImageIO's default). Atomic and verified
     (relight.files.atomic_output): the file is read back and compared before it replaces ``path``;
     a failed write (e.g. a full disk, which OpenImageIO reports only through ``geterror``) raises
-    relight.files.OutputError and leaves ``path`` as it was."""
+    relight.files.OutputError (naming the argument ``arg``, e.g. "-o") and leaves ``path`` as it was."""
     img = np.ascontiguousarray(img)
     if img.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"write_png needs uint8 or uint16 pixels, got {img.dtype}")
     if img.ndim == 2:
         img = img[..., None]
-    with atomic_output(path, verify=lambda p: _verify_png(p, img)) as tmp:
+    with atomic_output(path, arg, verify=lambda p: _verify_png(p, img)) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
             raise OSError(errno.EIO, f"OpenImageIO cannot create a PNG writer ({_first_line(oiio.geterror())})")
@@ -68,9 +68,9 @@ def _verify_png(path: os.PathLike, img: np.ndarray) -> None:
         raise OSError(errno.EIO, f"the written PNG does not read back as written ({_first_line(err) or 'pixels differ'})")
 
 
-def write_exr_rgb(path: str | os.PathLike, img: np.ndarray) -> None:
-    """Write float32 [H, W, 3] as an EXR with channels R, G, B."""
+def write_exr_rgb(path: str | os.PathLike, img: np.ndarray, arg: str | None = None) -> None:
+    """Write float32 [H, W, 3] as an EXR with channels R, G, B (atomic and verified: exrio.write_exr)."""
     from .exrio import write_exr
 
     img = np.asarray(img, dtype=np.float32)
-    write_exr(path, {c: np.ascontiguousarray(img[..., i]) for i, c in enumerate("RGB")})
+    write_exr(path, {c: np.ascontiguousarray(img[..., i]) for i, c in enumerate("RGB")}, arg=arg)

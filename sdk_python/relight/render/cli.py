@@ -43,23 +43,19 @@ def exposure_arg(text: str) -> float:
 
 
 def _write_output(out: Path, kind: str, img, ev: float) -> None:
-    """The image to ``out`` through relight.files.atomic_output: checked, read back, synced, renamed;
-    any failure raises OutputError naming -o and leaves no file."""
+    """The image to ``out``; the writers are atomic and verified (relight.files.atomic_output): any
+    failure raises OutputError naming -o and leaves no file."""
     import numpy as np
 
-    from relight.files import atomic_output
     from relight.imageio import to_srgb8, write_exr_rgb, write_png
 
     if kind == ".png":
-        px = to_srgb8(img, ev)
-        with atomic_output(out, "-o") as tmp:
-            write_png(tmp, px)
+        write_png(out, to_srgb8(img, ev), arg="-o")
         return
     scaled = img if ev == 0.0 else (img * np.float32(2.0 ** ev)).astype(np.float32)
     if not np.isfinite(scaled).all():
         raise ValueError(f"--exposure {ev:g}: the scaled image overflows float32; use a smaller exposure")
-    with atomic_output(out, "-o") as tmp:
-        write_exr_rgb(tmp, scaled)
+    write_exr_rgb(out, scaled, arg="-o")
 
 
 def cmd_render(a: argparse.Namespace) -> int:
@@ -71,8 +67,6 @@ def cmd_render(a: argparse.Namespace) -> int:
         raise ValueError(f"-o {out}: unsupported extension {out.suffix!r}; use .exr (linear float) or .png (sRGB 8-bit)")
     if a.look is not None and Path(a.look).is_dir():
         raise ValueError(f"--look {a.look}: is a folder; give a Look JSON file")
-    import numpy as np
-
     from .renderer import Renderer
 
     compile_ = {"auto": None, "on": True, "off": False}[a.compile]
@@ -88,8 +82,6 @@ def cmd_render(a: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         img = ro.render(a.look, a.mode)
         ms = (time.perf_counter() - t0) * 1e3
-        if not np.isfinite(img).all():
-            raise ValueError(f"render of {a.bundle} produced non-finite values; nothing written")
         _write_output(out, kind, img, float(a.exposure))
         if not a.quiet:
             m = ro.bundle.manifest
@@ -98,9 +90,7 @@ def cmd_render(a: argparse.Namespace) -> int:
                   file=sys.stderr)
         return 0
     r = Renderer(a.bundle, device=a.device, compile=compile_, threads=a.threads)
-    img = r.render(a.look, a.mode)
-    if not np.isfinite(img).all():  # never expected (spec §15); refuse rather than write garbage
-        raise ValueError(f"render of {a.bundle} produced non-finite values; nothing written")
+    img = r.render(a.look, a.mode)  # never non-finite: the renderer refuses such an image (RB-SHD-001)
     _write_output(out, kind, img, float(a.exposure))
     st = r.stats
     if not a.quiet:
