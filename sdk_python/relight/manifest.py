@@ -524,9 +524,10 @@ def _parse_lights(stage: Usd.Stage, P: _Parse) -> tuple[list[Light], dict[int, s
                 if not _finite(v) or v <= 0:
                     P.add("RB-LIT-002", loc, field=n, found=v)
         col = lx.GetColorAttr().Get()
-        light.color = _color(col) or (1.0, 1.0, 1.0)
-        if _color(col) is None:
+        color = _color(col)
+        if color is None:
             P.add("RB-MAN-003", loc, field="inputs:color", detail=f"is {col!r}, expected a color3f")
+        light.color = color if color is not None else (1.0, 1.0, 1.0)
         light.intensity = number(lx.GetIntensityAttr(), 1.0)
         light.exposure = number(lx.GetExposureAttr(), 0.0)
         nz = lx.GetNormalizeAttr().Get()
