@@ -97,8 +97,8 @@ def _nan_pixel() -> None:
 def _half_output() -> None:
     from relight.exrio import write_exr
 
-    oracle_runtime.write_exr_rgb = lambda path, img: write_exr(
-        path, {c: np.ascontiguousarray(img[..., k]).astype(np.float16) for k, c in enumerate("RGB")})
+    oracle_runtime.write_exr_rgb = lambda path, img, arg=None: write_exr(
+        path, {c: np.ascontiguousarray(img[..., k]).astype(np.float16) for k, c in enumerate("RGB")}, arg=arg)
 
 
 def _wrong_size() -> None:
