@@ -143,7 +143,8 @@ def _check_validator_codes(root: Path, spec: C.CaseSpec) -> None:
 def _render(root: Path, spec: C.CaseSpec, dtype: type) -> np.ndarray:
     b = relight.open_bundle(root / "bundles" / spec.bundle)
     look = oracle.load_look_file(str(root / "looks" / f"{spec.look}.json"), b.manifest)
-    return oracle.render(b, look, spec.mode, dtype=dtype)
+    return oracle.render(b, look, spec.mode, dtype=dtype, estimator=spec.estimator, prefilter=spec.prefilter,
+                         shading_rate=spec.shading_rate)
 
 
 def _coverage_markdown(entries: list[dict]) -> str:
@@ -306,6 +307,7 @@ def _build_into(root: Path, specs: list[C.CaseSpec], progress: bool, only: list[
         entry: dict = {
             "id": spec.id, "group": spec.group, "description": spec.description, "expect": spec.expect,
             "bundle": paths["bundle"], "look": paths["look"], "mode": spec.mode, "spec": list(spec.spec),
+            **spec.request(),
         }
         if spec.expect == "reject":
             entry["rules"] = list(spec.rules)
@@ -335,7 +337,8 @@ def _build_into(root: Path, specs: list[C.CaseSpec], progress: bool, only: list[
     manifest = {
         "suite": "relight-conformance",
         "specVersion": relight.SPEC_VERSION,
-        "protocol": "RUNTIME BUNDLE --look LOOK.json --mode direct|delta -o OUT.exr (conformance/README.md)",
+        "protocol": "RUNTIME BUNDLE --look LOOK.json --mode direct|delta -o OUT.exr [--estimator analytic] "
+                    "[--prefilter] [--shading-rate K] (conformance/README.md)",
         "metric": {
             "definition": "max over pixels and channels of |actual - expected| / max(peak, referenceFloor), "
                           "peak = max |expected|; actual must be finite, W x H, channels R G B (HALF or FLOAT)",

@@ -31,7 +31,10 @@ from .scenes import Rect, Scene, build, disc_light, disc_samples, look_at, rect_
 
 __all__ = [
     "CaseSpec", "BundleRecipe", "BUNDLES", "LOOKS", "LOOK_MAPS", "CASES", "GROUPS",
-    "TOLERANCES", "TOL_FLOAT32", "TOL_EXACT", "TOL_GRAZING", "TOL_SHARP_LOBE", "TOL_NEAR_CONTACT",
+    "TOLERANCES", "TOL_FLOAT32", "TOL_EXACT", "TOL_GRAZING", "TOL_SHARP_LOBE", "TOL_NEAR_CONTACT", "TOL_ENERGY",
+    "TOL_ANALYTIC_DIFFUSE", "TOL_ANALYTIC_GRAZING", "TOL_ANALYTIC_TINY", "TOL_ANALYTIC_NEAR", "TOL_ANALYTIC_DISC_CONTACT",
+    "TOL_ANALYTIC_LTC",
+    "TOL_ANALYTIC_LTC_SHARP", "TOL_ANALYTIC_LTC_GRAZING",
     "TOLERANCE_MARGIN", "REFERENCE_FLOOR", "write_look", "copy_tree", "NO_REJECT_CASE",
 ]
 
@@ -53,6 +56,9 @@ TOL_SHARP_LOBE = 2e-2
 TOL_NEAR_CONTACT = 1e-2
 #: Grazing light and view, cosines ~1e-3 (measured float32 error ~1e-5 of peak).
 TOL_GRAZING = 1e-3
+#: Energy compensation (shading.md §10.2): a runtime's E_spec may be off by eps_E = 2e-3 (a table),
+#: moving a pixel by at most eps_E times its diffuse part (<= its peak), on top of TOL_GRAZING.
+TOL_ENERGY = 2e-3 + TOL_GRAZING
 
 #: constant name -> (value, why); the manifest carries the text with each case.
 TOLERANCES: dict[str, tuple[float, str]] = {
@@ -70,6 +76,10 @@ TOLERANCES: dict[str, tuple[float, str]] = {
                          "cosines of the nearest samples (which dominate the image) each carry it: ~3e-3. The spec "
                          "requires y in float64 rounded once (§15.1) and no clamping (§15.2); it cannot require more "
                          "of float32."),
+    "TOL_ENERGY": (TOL_ENERGY, "shading.md §10.2 lets a runtime tabulate E_spec to within eps_E = 2e-3 of the "
+                   "integral (the oracle integrates it, error 3e-8); the diffuse term (1 - r E_spec) rho/pi B1 then "
+                   "moves by at most eps_E times the diffuse part of the pixel, at most its peak; plus TOL_GRAZING for "
+                   "the grazing float32 arithmetic of these cases."),
     "TOL_GRAZING": (TOL_GRAZING, "cosines ~1e-3: the cosine of a float32 unit direction has absolute error ~2e-7, "
                     "relative ~2e-4 at cos = 1e-3, and the estimator multiplies two or three such factors (cos_i, "
                     "cos_l, n.wo in G): ~5e-4."),
@@ -83,7 +93,8 @@ GROUPS = {
     "maps": "normal maps (8/16-bit PNG, HALF/FLOAT EXR), height maps, UV transform, wrap and bilinear filtering",
     "supersampling": "ssGeometry / ssUV factors, split factors, coverage at surface edges",
     "precision": "float and half G-buffer channels",
-    "composite": "direct and delta modes on the analytic room (relight.synthetic.make_room)",
+    "composite": "direct and delta modes on the analytic room (relight.synthetic.make_room), delta with "
+                 "indirect re-shading (composite:indirect, synthetic terms)",
     "extremes": "numerical extremes: grazing angles, near contact, tiny/huge lights, material limits, bad texels",
     "package": "a bundle packed as one .usdz, or with its files renamed by USD's tools: the same image as its directory form",
     "negative": "invalid bundles, looks and modes, at least one per error rule: the runtime must refuse them "
@@ -108,10 +119,22 @@ class CaseSpec:
     spec: tuple[str, ...] = ()
     expect: str = "image"
     rules: tuple[str, ...] = ()
+    estimator: str = "mc"  # the runtime request of spec/analytic.md (defaults: the 1.0 image)
+    prefilter: bool = False
+    shading_rate: int | None = None
 
     @property
     def group(self) -> str:
         return self.id.split("/", 1)[0]
+
+    def request(self) -> dict:
+        """The manifest's request fields (estimator, prefilter, shadingRate), empty for the defaults."""
+        if self.estimator == "mc" and not self.prefilter and self.shading_rate is None:
+            return {}
+        out: dict = {"estimator": self.estimator, "prefilter": self.prefilter}
+        if self.shading_rate is not None:
+            out["shadingRate"] = self.shading_rate
+        return out
 
 
 @dataclass(frozen=True)
@@ -334,6 +357,19 @@ def _far_scene(offset=(0.0, 0.0, 0.0)) -> Scene:
     return translate_scene(sc, offset) if any(offset) else sc
 
 
+def _grazing_overhead(energy_compensation: bool = False) -> Scene:
+    """The grazing-view floor seen from 0.25 above under an overhead rect light, glossy dielectric:
+    views from ~80 to 89.9 degrees, where the diffuse term carries the image and E_spec rises from 0.2 to 0.77
+    (shading.md §10.1), so energy compensation darkens the far floor by up to a third."""
+    res = (16, 12)
+    rects = [Rect((-2.0, 0.0, 0.5), (4.0, 0.0, 0.0), (0.0, 0.0, -30.0), 1, uv_span=(4.0, 30.0))]
+    light = rect_light("Panel", 0, center=(0.0, 2.5, -6.0), emit=(0.0, -1.0, 0.0), width=3.0, height=3.0, samples=64,
+                       seed=53, intensity=4.0)
+    mat = Material((0.8, 0.8, 0.8), 0.5, 0.04, 200.0, energy_compensation)
+    return Scene(look_at((0.0, 0.25, 1.0), (0.0, 0.0, -4.0), res, 20.0), res, rects, [light],
+                 [Surface("Floor", 1, mat)], 2, 2, 4)
+
+
 def _grazing_view() -> Scene:
     res = (16, 12)
     rects = [Rect((-2.0, 0.0, 0.5), (4.0, 0.0, 0.0), (0.0, 0.0, -30.0), 1, uv_span=(4.0, 30.0))]
@@ -485,6 +521,24 @@ def _room(**kw) -> BundleData:
         e = data.base_look["surfaces"][s.name]
         e.update(baseColor=list(s.material.base_color), reflectivity=s.material.reflectivity, r0=s.material.r0,
                  shininess=s.material.shininess)
+    return data
+
+
+#: Indirect terms of the composite:indirect room (ids: Floor 1, BackWall 2, LeftWall 3): the constant
+#: term, first order on three surfaces, second order on the floor, a cross term and a third-order one.
+INDIRECT_TERMS = [{}, {1: 1}, {2: 1}, {3: 1}, {1: 2}, {1: 1, 2: 1}, {1: 2, 2: 1}]
+#: Only higher orders besides the constant term: every weight is a power >= 2 (exponents multiply).
+INDIRECT_TERMS_HIGH = [{}, {1: 2}, {2: 3}, {1: 1, 2: 2}]
+
+
+def _room_indirect(terms: list[dict[int, int]] = INDIRECT_TERMS, storage: str = "half",
+                   black_floor: bool = False) -> BundleData:
+    """The analytic room (ssGeometry 1, ssUV 2: fractional coverage at surface edges) with indirect
+    terms; ``black_floor``: the base look's floor is black (rt = 0, kappa := 1)."""
+    data = _room(width=12, height=16, ss_geometry=1, ss_uv=2, samples=16, page_size=8, rect_light=True)
+    if black_floor:
+        data.base_look["surfaces"]["Floor"]["baseColor"] = [0.0, 0.0, 0.0]
+    data.indirect = synthetic.make_indirect(data, terms, storage, seed=5)
     return data
 
 
@@ -857,6 +911,41 @@ def _mut_no_base_look(p: Path) -> None:
     _edit_relight(p, lambda rl: rl.pop("baseLook"))
 
 
+def _mut_indirect_no_terms(p: Path) -> None:
+    _edit_relight(p, lambda rl: rl.pop("indirectTerms"))
+
+
+def _mut_indirect_exponent_zero(p: Path) -> None:
+    def f(rl: dict) -> None:
+        rl["indirectTerms"] = rl["indirectTerms"].replace('{"3": 1}', '{"3": 0}', 1)
+    _edit_relight(p, f)
+
+
+def _mut_indirect_size(p: Path) -> None:
+    def f(ch: dict) -> None:
+        for k in list(ch):
+            ch[k] = np.ascontiguousarray(ch[k][:, :-1])  # one column short: (W - 1) x H
+    _edit_exr(p, "indirect/indirect.exr", f)
+
+
+def _mut_indirect_missing_channel(p: Path) -> None:
+    _edit_exr(p, "indirect/indirect.exr", lambda ch: ch.pop("E.2.5.G"))
+
+
+def _mut_indirect_negative(p: Path) -> None:
+    def f(ch: dict) -> None:
+        y, x = np.argwhere(ch["E.1.1.R"] > 0)[0]
+        ch["E.1.1.R"][y, x] = -0.25
+    _edit_exr(p, "indirect/indirect.exr", f)
+
+
+def _mut_indirect_nan(p: Path) -> None:
+    def f(ch: dict) -> None:
+        y, x = np.argwhere(ch["E.2.0.B"] > 0)[0]
+        ch["E.2.0.B"][y, x] = np.nan
+    _edit_exr(p, "indirect/indirect.exr", f)
+
+
 def _mut_zip(deflate: bool) -> Callable[[Path], None]:
     """Replace the directory copy ``p`` by a plain zip of its files named .usdz, bundle.usda first,
     without USDZ's 64-byte alignment; ``deflate``: members deflate-compressed at level 0 (stored
@@ -1037,6 +1126,14 @@ def _mut_surface_not_scope(p: Path) -> None:
                '        }\n\n')
 
 
+def _mut_energy_undeclared(p: Path) -> None:
+    _edit_text(p, ', "material:energyCompensation"', "")
+
+
+def _mut_energy_type(p: Path) -> None:
+    _edit_text(p, "bool relight:energyCompensation = 1", 'string relight:energyCompensation = "yes"')
+
+
 def _mut_radius_string(p: Path) -> None:
     _edit_text(p, "float inputs:radius = 0.3", 'string inputs:radius = "0.3"')
 
@@ -1091,8 +1188,23 @@ BUNDLES: dict[str, BundleRecipe] = {
     "room": BundleRecipe(lambda: _room(width=16, height=20, samples=32, page_size=8, rect_light=True)),
     "room-curved-split": BundleRecipe(lambda: _room(width=12, height=16, ss_geometry=1, ss_uv=2, samples=24,
                                                     page_size=6, curved=True)),
+    # composite:indirect (the analytic room with synthetic indirect terms)
+    "room-indirect": BundleRecipe(lambda: _room_indirect()),
+    "room-indirect-high": BundleRecipe(lambda: _room_indirect(INDIRECT_TERMS_HIGH)),
+    "room-indirect-black": BundleRecipe(lambda: _room_indirect(black_floor=True)),
+    "room-indirect-float": BundleRecipe(lambda: _room_indirect(storage="float")),
+    "neg-indirect-no-terms": BundleRecipe(base="room-indirect", mutate=_mut_indirect_no_terms),
+    "neg-indirect-exponent-zero": BundleRecipe(base="room-indirect", mutate=_mut_indirect_exponent_zero),
+    "neg-indirect-size": BundleRecipe(base="room-indirect", mutate=_mut_indirect_size),
+    "neg-indirect-missing-channel": BundleRecipe(base="room-indirect", mutate=_mut_indirect_missing_channel),
+    "neg-indirect-negative": BundleRecipe(base="room-indirect", mutate=_mut_indirect_negative),
+    "neg-indirect-nan": BundleRecipe(base="room-indirect", mutate=_mut_indirect_nan),
     # extremes
     "grazing-view": BundleRecipe(lambda: build(_grazing_view())),
+    "grazing-overhead": BundleRecipe(lambda: build(_grazing_overhead())),
+    "grazing-overhead-energy": BundleRecipe(lambda: build(_grazing_overhead(energy_compensation=True))),
+    "neg-energy-undeclared": BundleRecipe(base="grazing-overhead-energy", mutate=_mut_energy_undeclared),
+    "neg-energy-type": BundleRecipe(base="grazing-overhead-energy", mutate=_mut_energy_type),
     "grazing-light": BundleRecipe(lambda: build(_grazing_light())),
     "touching-parallel": BundleRecipe(lambda: build(_touching_parallel())),
     "touching-edge": BundleRecipe(lambda: build(_touching_edge())),
@@ -1197,6 +1309,9 @@ def _room_identity_look() -> dict:
 
 LOOKS: dict[str, dict | str | Callable[[], dict]] = {
     "empty": {"relightLook": "1.0"},
+    "energy-on": {"relightLook": "1.0", "surfaces": {"Floor": {"energyCompensation": True}}},
+    "energy-off": {"relightLook": "1.0", "surfaces": {"Floor": {"energyCompensation": False}}},
+    "neg-energy-type": {"relightLook": "1.0", "surfaces": {"Floor": {"energyCompensation": 1}}},
     "multipliers": {"relightLook": "1.0", "lights": {
         "Key": {"colorMultiplier": [0.5, 1.0, 2.0], "intensityMultiplier": 1.5},
         "Strip": {"intensityMultiplier": 0.0}}},
@@ -1236,6 +1351,12 @@ LOOKS: dict[str, dict | str | Callable[[], dict]] = {
         "BackWall": {"normalMap": "maps/bumps8.png", "uvTransform": {"scale": [4.0, 4.0]}},
         "LeftWall": {"shininess": 20.0}},
         "lights": {"Window": {"colorMultiplier": [1.0, 0.8, 0.6]}, "CeilingLight": {"intensityMultiplier": 0.5}}},
+    "indirect-floor-colour": {"relightLook": "1.0", "surfaces": {"Floor": {"baseColor": [0.25, 0.35, 0.8]}}},
+    "indirect-two-surfaces": {"relightLook": "1.0", "surfaces": {
+        "Floor": {"baseColor": [0.3, 0.6, 0.2], "reflectivity": 0.1},
+        "BackWall": {"baseColor": [0.9, 0.5, 0.3], "r0": 0.25},
+        "LeftWall": {"shininess": 20.0}}},
+    "indirect-black-floor": {"relightLook": "1.0", "surfaces": {"Floor": {"baseColor": [0.5, 0.4, 0.3]}}},
     "room-curved": {"relightLook": "1.0", "surfaces": {
         "BackWall": {"baseColor": [0.8, 0.5, 0.3], "uvTransform": {"rotationDeg": 45.0, "scale": [2.0, 2.0]}},
         "Floor": {"heightMap": "maps/height16_rgb.png", "heightScale": 2.0}}},
@@ -1279,6 +1400,7 @@ LOOKS: dict[str, dict | str | Callable[[], dict]] = {
 _S = "shading.md#"
 _B = "bundle.md#"
 _K = "look.md#"
+_I = "indirect.md#"
 _EST = (_S + "11-monte-carlo-estimator", _S + "12-supersample-resolve", _S + "9-light-geometry-and-radiance")
 _BRDF = _S + "10-brdf"
 
@@ -1385,9 +1507,41 @@ CASES: list[CaseSpec] = [
     _c("composite/delta-curved-split", "delta on the curved-wall room with ssGeometry 1, ssUV 2, a height map",
        "room-curved-split", "room-curved", mode="delta",
        spec=(_S + "13-composite-modes", _B + "85-supersampling-shading-subsamples-and-coverage", _S + "7-height-maps")),
+    _c("composite/indirect-identity", "delta with the base look on a bundle with indirect terms: kappa = 1, "
+       "Dind = 0, the image is the beauty, exactly", "room-indirect", "room-identity", mode="delta",
+       tolerance=TOL_EXACT, tolerance_reason="TOL_EXACT", spec=(_S + "13-composite-modes", _I + "4-evaluation")),
+    _c("composite/indirect-colour", "delta re-shading the indirect light: one surface's colour changes (HALF "
+       "terms: constant, first, second and third order, cross terms)", "room-indirect", "indirect-floor-colour",
+       mode="delta", spec=(_S + "13-composite-modes", _I + "4-evaluation", _K + "5-effective-material")),
+    _c("composite/indirect-two-surfaces", "two re-shaded surfaces (colour, reflectivity, R0) weighting the cross "
+       "terms by both albedo ratios; a shininess change that leaves Dind alone", "room-indirect",
+       "indirect-two-surfaces", mode="delta",
+       spec=(_S + "13-composite-modes", _I + "4-evaluation", _K + "5-effective-material")),
+    _c("composite/indirect-higher-order", "terms of order 2 and 3 only besides the constant one: the weights are "
+       "powers of the albedo ratios", "room-indirect-high", "indirect-two-surfaces", mode="delta",
+       spec=(_S + "13-composite-modes", _I + "4-evaluation")),
+    _c("composite/indirect-black-base", "the base look's floor is black (rt = 0): kappa := 1 for it, its own "
+       "bracket is the new albedo times the stored irradiance", "room-indirect-black", "indirect-black-floor",
+       mode="delta", spec=(_S + "13-composite-modes", _I + "4-evaluation")),
+    _c("composite/indirect-float", "composite/indirect-two-surfaces with the terms stored as FLOAT channels",
+       "room-indirect-float", "indirect-two-surfaces", mode="delta", spec=(_S + "13-composite-modes", _I + "2-data",
+                                                                     _I + "4-evaluation")),
     # -- extremes
     _c("extremes/grazing-view", "camera 0.02 above a 30-unit floor: n.wo down to ~1e-3, glossy reflection",
        "grazing-view", spec=(_S + "15-numerical-guidance", _S + "11-monte-carlo-estimator", _BRDF), **_GRAZE),
+    _c("extremes/grazing-overhead", "a glossy floor seen at 76..89.9 degrees under an overhead light, the 1.0 model: "
+       "its diffuse weight 1 - F keeps ~0.96 where the lobe reflects up to 0.77", "grazing-overhead",
+       spec=(_S + "101-energy-at-grazing-view", _BRDF, _S + "15-numerical-guidance"), **_GRAZE),
+    _c("extremes/grazing-overhead-energy", "extremes/grazing-overhead with energyCompensation set by the look: the "
+       "diffuse weight is 1 - E_spec(n.wo) (the far floor up to a third darker)", "grazing-overhead", "energy-on",
+       spec=(_S + "102-energy-compensation", _S + "101-energy-at-grazing-view", _K + "3-surface-entries",
+             _S + "11-monte-carlo-estimator"), tolerance=TOL_ENERGY, tolerance_reason="TOL_ENERGY"),
+    _c("materials/energy-default", "relight:energyCompensation true on the default material (feature "
+       "material:energyCompensation): the grazing floor compensated with an empty look", "grazing-overhead-energy",
+       spec=(_B + "7-surfaces", _B + "11-features", _S + "102-energy-compensation"), tolerance=TOL_ENERGY,
+       tolerance_reason="TOL_ENERGY"),
+    _c("materials/energy-look-off", "the default material is compensated, the look sets energyCompensation false: "
+       "the 1.0 model", "grazing-overhead-energy", "energy-off", spec=(_K + "5-effective-material", _BRDF), **_GRAZE),
     _c("extremes/grazing-light", "a light strip 1e-3..7e-3 above the floor 2.5 units away: cos_i ~ 1e-3",
        "grazing-light", spec=(_S + "15-numerical-guidance", _S + "11-monte-carlo-estimator"), **_GRAZE),
     _c("extremes/light-touching-parallel", "a disc light 2e-4 (1e-4 of the scene size) above the floor, facing it",
@@ -1475,6 +1629,13 @@ CASES: list[CaseSpec] = [
          look="neg-not-json"),
     _neg("negative/look-unknown-member", "a surface entry with the typo 'shinyness'", "floor-disc", ("RB-LOOK-001",),
          look="neg-unknown-member"),
+    _neg("negative/look-energy-type", "energyCompensation given as the number 1, not a boolean", "floor-disc",
+         ("RB-LOOK-001",), look="neg-energy-type", spec=(_K + "3-surface-entries",)),
+    _neg("negative/energy-undeclared", "a default material sets relight:energyCompensation but the bundle does not "
+         "declare material:energyCompensation", "neg-energy-undeclared", ("RB-FEA-003",),
+         spec=(_B + "11-features", _B + "7-surfaces")),
+    _neg("negative/energy-attr-type", "relight:energyCompensation authored as a string", "neg-energy-type",
+         ("RB-MAN-003",), spec=(_B + "7-surfaces",)),
     _neg("negative/look-nan-number", "shininess written as the non-JSON literal NaN (RFC 8259 has no NaN)",
          "floor-disc", ("RB-LOOK-001",), look="neg-nan-number", spec=(_K + "1-encoding",)),
     _neg("negative/look-number-overflow", "shininess written as 1e400, beyond float64 (look.md §1)", "floor-disc",
@@ -1589,8 +1750,171 @@ CASES: list[CaseSpec] = [
          ("RB-PKG-006", "RB-PKG-001")),
     _neg("negative/usdz-unaligned", "neg-base as a .usdz of stored members not aligned to 64 bytes",
          "neg-unaligned.usdz", ("RB-PKG-006",)),
+    _neg("negative/indirect-no-terms", "composite:indirect and files.indirect without relight.indirectTerms",
+         "neg-indirect-no-terms", ("RB-IND-001",), mode="delta", spec=(_I + "2-data",)),
+    _neg("negative/indirect-exponent-zero", "an indirect term with exponent 0", "neg-indirect-exponent-zero",
+         ("RB-IND-002", "RB-IND-001"), mode="delta", spec=(_I + "2-data",)),
+    _neg("negative/indirect-size", "the indirect file is one column narrower than the image", "neg-indirect-size",
+         ("RB-IND-003",), mode="delta", spec=(_I + "2-data",)),
+    _neg("negative/indirect-missing-channel", "the indirect file lacks the channel E.2.5.G",
+         "neg-indirect-missing-channel", ("RB-IND-004",), mode="delta", spec=(_I + "2-data",)),
+    _neg("negative/indirect-negative", "a negative indirect irradiance value", "neg-indirect-negative",
+         ("RB-IND-005",), mode="delta", spec=(_I + "2-data",)),
+    _neg("negative/indirect-nan", "a NaN indirect irradiance value", "neg-indirect-nan", ("RB-IND-005",),
+         mode="delta", spec=(_I + "2-data",)),
     _neg("negative/base-look-maps-key", "the base look binds maps/bumps8.png; baseLookMaps has only the key "
          "maps/bumps.png (spec 1.1)", "neg-base-look-maps-key", ("RB-PKG-007",)),
+]
+
+# ----------------------------------------------------------------------------------------------
+# Spec 1.2 runtime requests (spec/analytic.md): the analytic estimator, prefiltered normal maps and
+# the shading rate. Small images: the oracle integrates every (representative, light) pair to 1e-8.
+
+#: Lambert-only looks (reflectivity 0): IB1 and the diffuse ratio R_d alone, where a runtime's only
+#: approximation is a disc's polygon. Derivations in TOLERANCES.
+TOL_ANALYTIC_DIFFUSE = 1e-4
+#: Lambert-only, cosines ~1e-3 (grazing light).
+TOL_ANALYTIC_GRAZING = 4e-3
+#: Lambert-only, a disc of radius 1e-5 (angular size ~1e-5).
+TOL_ANALYTIC_TINY = 2e-2
+#: Lambert-only, lights 2e-4 from the surface.
+TOL_ANALYTIC_NEAR = TOL_NEAR_CONTACT
+#: Lambert-only, a disc 2e-4 above the floor facing it: the spec's 32-gon (spec/analytic.md §9) at contact.
+TOL_ANALYTIC_DISC_CONTACT = 0.3
+#: Glossy materials: IA1, IA2 by a linearly transformed cosine and IB3 by the form-factor direction
+#: (spec/analytic.md §9); their measured error on each case (python -m relight_conformance.ltc_errors)
+#: with a margin of 2.
+TOL_ANALYTIC_LTC = 7e-2
+#: Glossy, shininess 2e4 on a bump map (near-mirror lobes cut by the light in every direction).
+TOL_ANALYTIC_LTC_SHARP = 1.5e-1
+#: Glossy, grazing view (n.w_o ~ 1e-3, where the LTC fit is worst).
+TOL_ANALYTIC_LTC_GRAZING = 4e-1
+
+TOLERANCES.update({
+    "TOL_ANALYTIC_DIFFUSE": (TOL_ANALYTIC_DIFFUSE, "spec/analytic.md §8: a Lambert look leaves IB1 and the diffuse ratio "
+                             "R_d; a rect's IB1 is exact (§3.3) and the discs are unclipped and >= 2.8 radii from every "
+                             "point, where the equal-area 32-gon is within 2.1e-6 (measured, analytic_errors); the rest is "
+                             "float32 rounding as TOL_FLOAT32."),
+    "TOL_ANALYTIC_GRAZING": (TOL_ANALYTIC_GRAZING, "Lambert, cos_i ~ 1e-3: Lambert's polygon formula sums edge terms of "
+                             "~0.5 to a result ~1e-3 of the light's solid angle; float32 error ~2^-24 x 1e4 = 6e-4 "
+                             "(measured with the torch renderer: 1.1e-3); margin 3.5."),
+    "TOL_ANALYTIC_TINY": (TOL_ANALYTIC_TINY, "Lambert, disc radius 1e-5 at ~1.2: the polygon's edge terms of size "
+                          "delta ~ 8e-6 cancel to a result of size delta^2, float32 error ~2^-24/delta = 7e-3; margin "
+                          "2.7 (a point-light form for tiny lights needs only TOL_ANALYTIC_DIFFUSE)."),
+    "TOL_ANALYTIC_NEAR": (TOL_ANALYTIC_NEAR, "Lambert, lights 2e-4 from the surface: float32 camera-relative coordinates "
+                          "resolve 1.2e-7 of a scene of size 2, 6e-4 of the distance, as TOL_NEAR_CONTACT; a disc this "
+                          "close needs an exact integral or a polygon fine enough (the 32-gon is off by 0.2 here, "
+                          "spec/analytic.md §8.1)."),
+    "TOL_ANALYTIC_DISC_CONTACT": (TOL_ANALYTIC_DISC_CONTACT, "Lambert, a disc 2e-4 above the floor facing it: the "
+                                  "equal-area 32-gon that spec/analytic.md §9 allows is off by 0.198 of the peak here "
+                                  "(measured in float64, and by both SDK runtimes); margin 1.5. An exact disc "
+                                  "integral meets TOL_ANALYTIC_NEAR; this case only bounds the §9 approximation "
+                                  "(a known limitation near contact, spec/analytic.md §8.1)."),
+    "TOL_ANALYTIC_LTC": (TOL_ANALYTIC_LTC, "glossy materials: the §9 approximations (LTC table ltc_relight_1, IB3 by "
+                         "the form-factor direction, the disc's 32-gon) against the exact integrals on these cases, in "
+                         "float64: at most 3.3e-2 of the peak (analytic/half; ltc_errors); margin 2 (the table's own "
+                         "validation: spec-term error <= 0.39 of the lobe's albedo, 95th percentile 0.11)."),
+    "TOL_ANALYTIC_LTC_SHARP": (TOL_ANALYTIC_LTC_SHARP, "shininess 2e4 on a bump map: the §9 approximations' measured "
+                               "error on the case is 6.6e-2 of the peak (ltc_errors); margin 2.3."),
+    "TOL_ANALYTIC_LTC_GRAZING": (TOL_ANALYTIC_LTC_GRAZING, "grazing view (n.w_o ~ 1e-3), where LTC fits Blinn-Phong "
+                                 "worst (the table's E1 alone is off by up to 5.7 % below mu = 0.05): measured 0.195 of "
+                                 "the peak on the case (ltc_errors); margin 2."),
+})
+
+GROUPS["analytic"] = ("spec 1.2 runtime requests (spec/analytic.md): the analytic estimator with ratio-estimated "
+                      "shadows, prefiltered normal maps and shading rates, each passed to the runtime as "
+                      "--estimator analytic, --prefilter, --shading-rate K")
+
+#: The tiled map of the prefilter cases: 16 x 16 texels of ridges (3 periods, so the pyramid's levels
+#: all differ) repeated once per UV unit (3 x 2 times across the wall); a UV subsample spans ~3.3
+#: texels, so shading rate 2 reads pyramid levels 1 and 2, rate 1 levels 2 and 3 (of 0..4). Measured:
+#: leaving out Toksvig, the lerp between levels, a renormalisation of the levels or doubling the
+#: footprint each moves these images by 1.6e-2 .. 0.39 of the peak.
+_TILED = {"normalMap": "maps/ridges8.png", "uvTransform": {"scale": [1.0, 1.0]}}
+
+BUNDLES.update({
+    "wall-small": BundleRecipe(lambda: build(wall_scene(res=(12, 9), ss=(2, 2), page=4))),
+    "room-small": BundleRecipe(lambda: _room(width=8, height=10, samples=16, page_size=4, rect_light=True)),
+})
+
+LOOKS.update({
+    "lambert-floor": {"relightLook": "1.0", "surfaces": {"Floor": {"reflectivity": 0.0}}},
+    "lambert-multipliers": {"relightLook": "1.0", "surfaces": {"Floor": {"reflectivity": 0.0}}, "lights": {
+        "Key": {"colorMultiplier": [0.5, 1.0, 2.0], "intensityMultiplier": 1.5},
+        "Strip": {"intensityMultiplier": 0.0}}},
+    "tiled": {"relightLook": "1.0", "surfaces": {"Wall": dict(_TILED)}},
+    # scale 1: the footprint's level lies mid-pyramid, where ssUV/S halves it visibly (5 % of the peak)
+    "tiled-split": {"relightLook": "1.0", "surfaces": {"Left": {"normalMap": "maps/ridges8.png", "shininess": 300.0}}},
+    "mirror-bumpy": {"relightLook": "1.0", "surfaces": {"Wall": {
+        "normalMap": "maps/bumps16.png", "shininess": 20000.0, "reflectivity": 1.0, "r0": 0.5}}},
+})
+
+_A = "analytic.md#"
+
+def _an(name: str) -> dict:
+    return dict(estimator="analytic", tolerance=TOLERANCES[name][0], tolerance_reason=name)
+
+
+_AN = _an("TOL_ANALYTIC_LTC")
+_AN_DIFF = _an("TOL_ANALYTIC_DIFFUSE")
+_AEST = (_A + "3-unshadowed-direct-light-four-integrals", _A + "4-shadows-the-ratio-estimator", _A + "7-the-image")
+_APRE = (_A + "6-prefiltered-normal-maps", _A + "5-shading-cells-and-the-shading-rate")
+
+CASES += [
+    _c("analytic/disc-pages", "analytic estimator, Lambert look, two disc lights with different page classes: lit "
+       "pages (R = 1), mixed pages (ratio estimator) and covered occluded pages (the light is skipped)",
+       "floor-per-light", "lambert-floor", spec=_AEST, **_AN_DIFF),
+    _c("analytic/rect-pages", "analytic estimator, one tilted spun rect light with an occluder, the default glossy "
+       "material (IB1 of a polygon, LTC lobe, IB3)", "floor-rect", spec=_AEST, **_AN),
+    _c("analytic/energy-compensation", "analytic estimator, the glossy floor with energy compensation (diffuse "
+       "weight 1 - r E_spec(n.wo) on IB1)", "floor-rect", "energy-on",
+       spec=_AEST + (_S + "102-energy-compensation",), **_AN),
+    _c("analytic/several-lights", "analytic estimator, Lambert look, three lights (disc, rect, disc) with look "
+       "multipliers (one light off)", "floor-three-lights", "lambert-multipliers",
+       spec=_AEST + (_S + "9-light-geometry-and-radiance",), **_AN_DIFF),
+    _c("analytic/grazing-view", "analytic estimator, camera 0.02 above a 30-unit floor (n.wo ~ 1e-3), a pure glossy "
+       "reflection", "grazing-view", spec=_AEST, **_an("TOL_ANALYTIC_LTC_GRAZING")),
+    _c("analytic/grazing-light", "analytic estimator, Lambert look, a light strip 1e-3..7e-3 above the floor "
+       "(cos_i ~ 1e-3)", "grazing-light", "lambert-floor", spec=_AEST, **_an("TOL_ANALYTIC_GRAZING")),
+    _c("analytic/light-touching-parallel", "analytic estimator, Lambert look, a disc 2e-4 above the floor facing it "
+       "(1e-4 of the scene size; the disc fills the hemisphere, its rim passes just above points)",
+       "touching-parallel", "lambert-floor", spec=_AEST, **_an("TOL_ANALYTIC_DISC_CONTACT")),
+    _c("analytic/light-touching-edge", "analytic estimator, Lambert look, a tilted rect whose lower edge is 2e-4 above "
+       "the floor", "touching-edge", "lambert-floor", spec=_AEST, **_an("TOL_ANALYTIC_NEAR")),
+    _c("analytic/shininess-0", "analytic estimator, shininess 0 (the widest lobe, D = 1/pi) on both halves",
+       "floor-two-materials", "shininess-0", spec=_AEST, **_AN),
+    _c("analytic/shininess-1e5", "analytic estimator, shininess 1e5 with the mirror direction inside a small disc",
+       "mirror-lobe", "shininess-1e5", spec=_AEST, **_AN),
+    _c("analytic/mirror-bumpy", "analytic estimator, shininess 2e4, reflectivity 1 on a 16-bit bump map: "
+       "near-mirror lobes in many directions", "wall-small", "mirror-bumpy", spec=_AEST,
+       **_an("TOL_ANALYTIC_LTC_SHARP")),
+    _c("analytic/far-from-origin", "analytic estimator, Lambert look, the half-precision scene 1e4 units from the "
+       "origin", "far-from-origin", "lambert-floor", spec=_AEST + (_B + "84-precision",), **_AN_DIFF),
+    _c("analytic/half", "analytic estimator, positions, normals and tangents stored as HALF, a glossy floor "
+       "(shininess 400)", "floor-half", spec=_AEST + (_B + "84-precision",), **_AN),
+    _c("analytic/tiny-light", "analytic estimator, Lambert look, a disc of radius 1e-5 (the point-light limit)",
+       "tiny-light", "lambert-floor", spec=_AEST, **_an("TOL_ANALYTIC_TINY")),
+    _c("analytic/prefilter-rate-2", "analytic estimator, prefiltered tiled map (3.3 texels per UV subsample), "
+       "shading rate 2 = S", "wall-small", "tiled", prefilter=True, shading_rate=2, spec=_AEST + _APRE, **_AN),
+    _c("analytic/prefilter-rate-1", "analytic estimator, prefiltered tiled map, shading rate 1 (one representative "
+       "per surface and pixel)", "wall-small", "tiled", prefilter=True, shading_rate=1, spec=_AEST + _APRE, **_AN),
+    _c("analytic/mc-prefilter-rate-1", "Monte Carlo estimator with the prefiltered tiled map at shading rate 1: the "
+       "pyramid, footprint, trilinear lookup, Toksvig and cells at float32 tolerance", "wall-small", "tiled",
+       prefilter=True, shading_rate=1, spec=_APRE + (_A + "7-the-image",)),
+    _c("analytic/mc-rate-1", "Monte Carlo estimator at shading rate 1 with two surfaces and an occluder edge inside "
+       "pixels: representatives and coverage weights", "ss-2-2", shading_rate=1,
+       spec=(_A + "5-shading-cells-and-the-shading-rate", _A + "7-the-image")),
+    _c("analytic/mc-prefilter-split", "Monte Carlo estimator, prefiltered normal map on ssGeometry 4 > ssUV 2 at shading "
+       "rate 2 (a cell of 2 x 2 shading subsamples spans one UV subsample)", "ss-4-2", "tiled-split", prefilter=True,
+       shading_rate=2,
+       spec=_APRE + (_A + "7-the-image",)),
+    _c("analytic/delta-identity", "delta mode, analytic estimator with prefiltering, the base look itself: the image "
+       "is the beauty exactly (the request applies to both terms)", "room-small", "room-identity", mode="delta",
+       estimator="analytic", prefilter=True, tolerance=TOL_EXACT, tolerance_reason="TOL_EXACT",
+       spec=(_A + "7-the-image", _S + "13-composite-modes")),
+    _c("analytic/delta-look", "delta mode, analytic estimator with prefiltering, a look changing materials, a map and "
+       "light multipliers", "room-small", "room-changes", mode="delta", prefilter=True,
+       spec=(_A + "7-the-image", _S + "13-composite-modes") + _APRE, **_AN),
 ]
 
 

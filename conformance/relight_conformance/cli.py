@@ -18,8 +18,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
         check_output(a.report, "--report", kind="dir")
     suite = run_suite(a.runtime, a.cases, a.filter, a.report, jobs=a.jobs, timeout=a.timeout, progress=True)
     print()
-    for g, (p, t) in suite.by_group().items():
-        print(f"  {g:14s} {p:3d}/{t:<3d} passed")
+    for g, (p, k, t) in suite.counts_by_group().items():
+        print(f"  {g:14s} {p:3d}/{t:<3d} passed" + (f", {k} skipped (unsupported)" if k else ""))
     for r in suite.failures:
         where = ""
         c = r.comparison
@@ -27,7 +27,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
             where = f" [largest error at pixel ({c.pixel[0]}, {c.pixel[1]}) channel {c.channel}]"
         print(f"FAILED {r.case.id}: {r.reason}{where}")
     n = len(suite.results)
-    print(f"{n - len(suite.failures)}/{n} cases passed in {suite.seconds:.1f} s"
+    skipped = f", {len(suite.skipped)} skipped (unsupported)" if suite.skipped else ""
+    print(f"{n - len(suite.failures) - len(suite.skipped)}/{n} cases passed{skipped} in {suite.seconds:.1f} s"
           + (f"; report: {a.report}/index.html" if a.report else ""))
     return 0 if suite.passed else 1
 
@@ -39,12 +40,14 @@ def _cmd_list(a: argparse.Namespace) -> int:
     chosen = select(cases, a.filter)
     if a.json:
         print(json.dumps([{"id": c.id, "group": c.group, "expect": c.expect, "mode": c.mode,
-                           "tolerance": c.tolerance, "description": c.description, "spec": c.spec}
+                           "tolerance": c.tolerance, "description": c.description, "spec": c.spec,
+                           "request": c.request()}
                           for c in chosen], indent=1))
         return 0
     for c in chosen:
         kind = f"tol {c.tolerance:g}" if c.expect == "image" else "reject " + ",".join(c.rules)
-        print(f"{c.id:40s} {c.mode:6s} {kind:28s} {c.description}")
+        req = " ".join(c.request())
+        print(f"{c.id:40s} {c.mode:6s} {kind:28s} " + (f"[{req}] " if req else "") + c.description)
     print(f"{len(chosen)} cases", file=sys.stderr)
     return 0
 
@@ -67,7 +70,8 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     r = sub.add_parser("run", help="run the cases against a runtime command; exit 1 if any case fails")
     r.add_argument("--runtime", required=True,
                    help="command of the runtime under test, e.g. 'relight render --device cpu'; the runner appends "
-                        "BUNDLE --look LOOK.json --mode direct|delta -o OUT.exr")
+                        "BUNDLE --look LOOK.json --mode direct|delta -o OUT.exr, plus --estimator analytic, --prefilter "
+                        "and --shading-rate K for the cases that request them")
     r.add_argument("--filter", action="append", metavar="GLOB",
                    help="run only cases whose id or group matches (repeatable), e.g. 'maps/*' or 'extremes'")
     r.add_argument("--report", metavar="DIR", help="write report.md, index.html, results.json and images to DIR")

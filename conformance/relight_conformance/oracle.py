@@ -16,6 +16,7 @@ backs each case's tolerance. The reference images themselves are always float64.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import tempfile
@@ -60,12 +61,16 @@ __all__ = [
     "F_schlick",
     "D_blinn_phong",
     "fspec_cos_i",
+    "specular_albedo_terms",
+    "specular_albedo",
     "f_cos_i",
     "emitter_cosine",
     "visibility_bits",
     "light_contribution",
     "shade_subsample",
     "direct_image",
+    "effective_diffuse_albedo",
+    "indirect_image",
     "render",
     "base_look",
 ]
@@ -358,10 +363,122 @@ def fspec_cos_i(F: np.ndarray, D: np.ndarray, n_dot_h: np.ndarray, n_dot_wo: flo
     return F * D * g
 
 
+# ----------------------------------------------------------------------------------------------
+# Directional albedo of the specular lobe (§10.2): E1, E5 and E_spec, by fp64 quadrature
+
+#: Gauss-Legendre nodes per panel in theta_h (the half vector's polar angle) and per panel in phi_h.
+#: With the panels below, the worst |E - E(4x, 2x nodes)| over s in {0, 1, 5, 30, 200, 1e3, ..., 1e6}
+#: and mu_o in {1e-6, 1e-3, 0.02, 0.1, 0.3, 0.7, 0.999, 1} is 3e-8 (measured when written; the
+#: furnace test checks E against an independent integration over w_i).
+ALBEDO_THETA_NODES = 24
+ALBEDO_PHI_NODES = 12
+#: Sampling grid (in theta_h: this many uniform points, and as many geometric ones towards each end)
+#: on which the oracle looks for the theta_h where the phi_h integrand changes form (sign changes
+#: of the break functions below), refined by 60 bisections.
+_ALBEDO_BREAK_GRID = 4096
+
+
+def _phi_break_cosines(t: np.ndarray, mu: float) -> np.ndarray:
+    """For half vectors at polar cosine t = n.h, the values of cos(phi_h) where the integrand of
+    E1/E5 changes form, [..., 4]: the horizon n.wi = 0 and the three switches of G (2(n.h)(n.wo)/(wo.h)
+    = 1, 2(n.h)(n.wi)/(wo.h) = 1, and the two equal). In the frame n = z, w_o = (sin theta_o, 0, mu),
+    h = (sin theta_h cos phi, sin theta_h sin phi, t): wo.h = a cos phi + b with a = sin theta_o sin theta_h,
+    b = mu t, and n.wi = 2 (wo.h) t - mu; each switch is a value of wo.h."""
+    so = math.sqrt((1.0 - mu) * (1.0 + mu))
+    a = so * np.sqrt((1.0 - t) * (1.0 + t))
+    b = mu * t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        woh = [mu / (2 * t), 2 * t * mu, np.where(4 * t * t > 1, 2 * t * mu / (4 * t * t - 1), np.inf), mu / t]
+        # a = 0 (h = n): wo.h = b for every phi, the integrand is constant in phi and the switch is
+        # all or nothing (cos = -inf: the whole circle is past it, +inf: none)
+        return np.stack([np.where(a > 0, (w - b) / a, np.where(w < b, -np.inf, np.inf)) for w in woh], axis=-1)
+
+
+def _theta_breaks(mu: float) -> list[float]:
+    """theta_h in (0, pi/2) where the phi integral of E1/E5 is not smooth: a break cosine of
+    :func:`_phi_break_cosines` crosses +-1 or another one; plus t = 1/2 and 1/sqrt(2)."""
+    if mu >= 1.0:  # w_o = n: the integrand depends on t only; G switches at t = 1/sqrt(2), sqrt(3)/2
+        return sorted([math.acos(math.sqrt(0.5)), math.acos(math.sqrt(0.75))])
+    near = np.geomspace(1e-9, 1.5, _ALBEDO_BREAK_GRID)  # dense towards both ends of (0, pi/2)
+    th = np.unique(np.concatenate([np.linspace(0.0, math.pi / 2, _ALBEDO_BREAK_GRID + 1)[1:-1], near,
+                                   math.pi / 2 - near]))
+
+    def funcs(theta: np.ndarray) -> np.ndarray:
+        c = _phi_break_cosines(np.cos(theta), mu)
+        cols = [c[..., i] - 1 for i in range(4)] + [c[..., i] + 1 for i in range(4)]
+        cols += [c[..., i] - c[..., j] for i in range(4) for j in range(i + 1, 4)]
+        return np.stack(cols, axis=-1)
+
+    with np.errstate(all="ignore"):
+        V = funcs(th)
+        change = np.isfinite(V[:-1]) & np.isfinite(V[1:]) & (np.sign(V[:-1]) * np.sign(V[1:]) < 0)
+        i, k = np.nonzero(change)
+        lo, hi, s_lo = th[i], th[i + 1], np.sign(V[i, k])
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            left = np.sign(funcs(mid)[np.arange(k.size), k]) == s_lo
+            lo, hi = np.where(left, mid, lo), np.where(left, hi, mid)
+    out = [math.acos(0.5), math.acos(math.sqrt(0.5))] + [float(x) for x in 0.5 * (lo + hi)]
+    return sorted(set(x for x in out if 0.0 < x < math.pi / 2))
+
+
+@functools.lru_cache(maxsize=1 << 16)
+def specular_albedo_terms(s: float, mu_o: float) -> tuple[float, float]:
+    """(E1, E5) of §10.2 for shininess s and mu_o = n.w_o, float64: the directional albedo of the
+    specular lobe with F = 1 and with F = (1 - h.w_i)^5,
+
+        E1 = int_{n.wi > 0} f_spec|_{F=1} (n.wi) dwi,   E5 = the same with the factor (1 - h.wi)^5.
+
+    (0, 0) for mu_o <= 0 (f_spec = 0 there). Computed over the half vector h (dwi = 4 (wo.h) dwh,
+    wi = 2 (wo.h) h - wo, h.wi = wo.h), where f_spec (n.wi) dwi = D G (wo.h)/(n.wo) dwh:
+
+        E1 = int_0^{pi/2} int_{-phi_max}^{phi_max} D(t) G (wo.h)/mu_o sin theta_h dphi dtheta_h,
+
+    t = cos theta_h, phi_max from n.wi > 0. Gauss-Legendre on panels in theta_h split where the phi
+    integral changes form (:func:`_theta_breaks`) and at the lobe's scale sqrt(2/(s+2)) times powers
+    of 2; in phi on [0, phi_max] (the integrand is even in phi) split where G switches branch."""
+    s, mu = float(s), min(float(mu_o), 1.0)
+    if not mu > 0.0:
+        return 0.0, 0.0
+    width = math.sqrt(2.0 / (s + 2.0))
+    edges = _theta_breaks(mu) + [width * 2.0 ** k for k in range(-3, 12)]
+    edges = sorted(set([0.0, math.pi / 2] + [x for x in edges if 0.0 < x < math.pi / 2]))
+    x, w = np.polynomial.legendre.leggauss(ALBEDO_THETA_NODES)
+    th = np.concatenate([lo + (hi - lo) * 0.5 * (x + 1) for lo, hi in zip(edges[:-1], edges[1:])])
+    w_th = np.concatenate([(hi - lo) * 0.5 * w for lo, hi in zip(edges[:-1], edges[1:])])
+    t, st = np.cos(th), np.sin(th)
+    D = (s + 2.0) / (2.0 * math.pi) * np.exp(s * np.log(t))
+    a = math.sqrt((1.0 - mu) * (1.0 + mu)) * st
+    b = mu * t
+    ang = np.arccos(np.clip(_phi_break_cosines(t, mu), -1.0, 1.0))  # [n, 4] angles in [0, pi]
+    phi_max = ang[:, 0:1]
+    pe = np.concatenate([np.zeros_like(phi_max), np.sort(np.minimum(ang[:, 1:], phi_max), axis=1), phi_max], axis=1)
+    xp, wp = np.polynomial.legendre.leggauss(ALBEDO_PHI_NODES)
+    lo, hi = pe[:, :-1, None], pe[:, 1:, None]
+    phi = lo + (hi - lo) * 0.5 * (xp + 1)
+    w_phi = (hi - lo) * 0.5 * wp
+    woh = a[:, None, None] * np.cos(phi) + b[:, None, None]
+    T = t[:, None, None]
+    nwi = 2.0 * woh * T - mu
+    with np.errstate(divide="ignore", invalid="ignore"):
+        G = np.minimum(1.0, np.minimum(2.0 * T * mu / woh, 2.0 * T * nwi / woh))
+        g = np.where(nwi > 0, G * woh / mu, 0.0)
+    weight = (2.0 * D * st * w_th)[:, None, None] * w_phi  # 2: phi in [-phi_max, phi_max]
+    return float((g * weight).sum()), float((g * (1.0 - woh) ** 5 * weight).sum())
+
+
+def specular_albedo(s: float, mu_o: float, R0: float) -> float:
+    """E_spec(s, mu_o) = R0 E1 + (1 - R0) E5 (§10.2): the directional albedo of the specular lobe
+    with Schlick's F (F is linear in R0), float64."""
+    e1, e5 = specular_albedo_terms(s, mu_o)
+    return float(R0) * e1 + (1.0 - float(R0)) * e5
+
+
 @dataclass
 class ShadingMaterial:
     """An effective material (look.md §5) in the working dtype: rho [3], r, R0, s; texels
-    [Ht, Wt, 3] (unit t_ij) or None; UV transform scale [2], theta (radians), offset [2]."""
+    [Ht, Wt, 3] (unit t_ij) or None; UV transform scale [2], theta (radians), offset [2];
+    energy_compensation: the diffuse weight of §10.2 instead of 1.0's 1 - F."""
 
     rho: np.ndarray
     r: float
@@ -371,11 +488,14 @@ class ShadingMaterial:
     uv_scale: np.ndarray
     theta: float
     uv_offset: np.ndarray
+    energy_compensation: bool = False
 
 
 def f_cos_i(mat: ShadingMaterial, n: np.ndarray, wo: np.ndarray, wi: np.ndarray, cos_i: np.ndarray) -> np.ndarray:
     """f cos_i [K, 3] for contributing samples (§11): r (f_spec cos_i + (1 - F) rho/pi cos_i)
-    + (1 - r) rho/pi cos_i. The half vector is formed only here, after the §11 conditions hold."""
+    + (1 - r) rho/pi cos_i, or with energy compensation (§10.2) r (f_spec cos_i + (1 - E_spec(n.wo))
+    rho/pi cos_i) + (1 - r) rho/pi cos_i. The half vector is formed only here, after the §11
+    conditions hold."""
     hv = wi + wo
     h = hv / np.sqrt((hv * hv).sum(axis=-1))[:, None]
     n_dot_h = h @ n
@@ -386,6 +506,10 @@ def f_cos_i(mat: ShadingMaterial, n: np.ndarray, wo: np.ndarray, wi: np.ndarray,
     D = D_blinn_phong(mat.s, n_dot_h)
     spec = fspec_cos_i(F, D, n_dot_h, n_dot_wo, cos_i, wo_dot_h)
     diffuse = (mat.rho / math.pi)[None, :] * cos_i[:, None]
+    if mat.energy_compensation:
+        # §10.2: E_spec is a definition in float64 (a float32 runtime looks it up); widened inputs
+        e = specular_albedo(float(mat.s), float(n_dot_wo), float(mat.R0))
+        return mat.r * (spec[:, None] + n_dot_wo.dtype.type(1.0 - e) * diffuse) + (1 - mat.r) * diffuse
     return mat.r * (spec[:, None] + (1 - F)[:, None] * diffuse) + (1 - mat.r) * diffuse
 
 
@@ -489,6 +613,7 @@ class SurfaceEntry:
     uv_scale: tuple[float, float] = (1.0, 1.0)
     uv_rotation_deg: float = 0.0
     uv_offset: tuple[float, float] = (0.0, 0.0)
+    energy_compensation: bool = False
 
 
 @dataclass
@@ -561,6 +686,7 @@ def resolve_look_doc(doc: object, man: Manifest, base_dir: str | None, where: st
             uv_scale=tuple(float(v) for v in uvt.get("scale", (1.0, 1.0))),
             uv_rotation_deg=float(uvt.get("rotationDeg", 0.0)),
             uv_offset=tuple(float(v) for v in uvt.get("offset", (0.0, 0.0))),
+            energy_compensation=bool(d.get("energyCompensation", m.energy_compensation)),
         )
     lights = doc.get("lights") or {}
     for l in man.lights:
@@ -612,7 +738,7 @@ def effective_materials(bundle: Bundle, look: EffectiveLook, dtype: type = np.fl
             rho=np.asarray(e.base_color, dtype=dtype), r=scalar(e.reflectivity), R0=scalar(e.r0),
             s=scalar(e.shininess), texels=None if texels is None else texels.astype(dtype),
             uv_scale=np.asarray(e.uv_scale, dtype=dtype), theta=scalar(math.fmod(e.uv_rotation_deg, 360.0) * math.pi / 180.0),
-            uv_offset=np.asarray(e.uv_offset, dtype=dtype),
+            uv_offset=np.asarray(e.uv_offset, dtype=dtype), energy_compensation=e.energy_compensation,
         )
     return out
 
@@ -645,6 +771,75 @@ def direct_image(inp: Inputs, materials: dict[int, ShadingMaterial], lights: lis
     return image
 
 
+# ----------------------------------------------------------------------------------------------
+# Indirect re-shading (indirect.md): Dind of delta mode on bundles declaring composite:indirect
+
+
+def effective_diffuse_albedo(e: SurfaceEntry) -> np.ndarray:
+    """rt = rho (1 - r Fbar) with Fbar = R0 + (1 - R0)/21, the cosine-weighted hemispherical mean of
+    Schlick's F: 2 int_0^1 (1 - mu)^5 mu dmu = 1/21. float64 [3]."""
+    fbar = e.r0 + (1.0 - e.r0) / 21.0
+    return np.asarray(e.base_color, dtype=np.float64) * (1.0 - e.reflectivity * fbar)
+
+
+def reshading_albedo(e: SurfaceEntry) -> np.ndarray:
+    """a = rt + r Fbar (indirect.md §4: diffuse plus the colourless specular reflection). float64 [3]."""
+    fbar = e.r0 + (1.0 - e.r0) / 21.0
+    return effective_diffuse_albedo(e) + e.reflectivity * fbar
+
+
+def indirect_image(bundle: Bundle, inp: Inputs, look: EffectiveLook, base: EffectiveLook) -> np.ndarray:
+    """Dind [H, W, 3] (``inp.dtype``), from the definition: for each pixel, each surface sigma with
+    indirect data, c_sigma = (its covered shading subsamples that §11 shades) / S^2 and
+
+        c_sigma/pi ( a'_sigma sum_t w'_t E_{sigma,t} - a_sigma sum_t E_{sigma,t} ),  a = rt + r Fbar,
+        w'_t = prod_tau kappa_tau^e_{tau,t},  kappa_tau = rt'_tau / rt_tau (1 where rt_tau = 0)."""
+    data = bundle.indirect()
+    if data is None:
+        raise RelightError("RB-IND-001", Location(file="bundle.usda"), detail="the bundle has no indirect file")
+    dt = inp.dtype
+    m = inp.manifest
+    W, H = m.resolution
+    sg, su = m.ss_geometry, m.ss_uv
+    S = max(sg, su)
+    rt_look = {s.surface_id: effective_diffuse_albedo(look.surfaces[s.name]) for s in m.surfaces}
+    rt_base = {s.surface_id: effective_diffuse_albedo(base.surfaces[s.name]) for s in m.surfaces}
+    a_look = {s.surface_id: reshading_albedo(look.surfaces[s.name]) for s in m.surfaces}
+    a_base = {s.surface_id: reshading_albedo(base.surfaces[s.name]) for s in m.surfaces}
+    w = []
+    for term in data.terms:
+        wt = np.ones(3)
+        for sid, e in term.items():
+            rb = rt_base[int(sid)]
+            kappa = np.array([1.0 if rb[c] == 0 else rt_look[int(sid)][c] / rb[c] for c in range(3)])
+            wt = wt * kappa ** int(e)
+        w.append(wt.astype(dt))
+    image = np.zeros((H, W, 3), dtype=dt)
+    for py in range(H):
+        for px in range(W):
+            count: dict[int, int] = {}
+            for b in range(S):
+                for a in range(S):
+                    i, j = px * S + a, py * S + b
+                    gx, gy = i * sg // S, j * sg // S
+                    sid = int(inp.gid[gy, gx])
+                    if sid == 0 or sid != int(inp.uid[j * su // S, i * su // S]) or not inp.P[gy, gx].any():
+                        continue  # uncovered, or at the camera position (§11: shaded as uncovered)
+                    count[sid] = count.get(sid, 0) + 1
+            for sid, n in sorted(count.items()):
+                if sid not in data.E:
+                    continue
+                E = [data.E[sid][t, py, px].astype(dt) for t in range(len(data.terms))]
+                look_sum = np.zeros(3, dtype=dt)
+                base_sum = np.zeros(3, dtype=dt)
+                for t in range(len(E)):
+                    look_sum = look_sum + w[t] * E[t]
+                    base_sum = base_sum + E[t]
+                bracket = a_look[sid].astype(dt) * look_sum - a_base[sid].astype(dt) * base_sum
+                image[py, px] += dt(n) / dt(S * S) / dt(math.pi) * bracket
+    return image
+
+
 def base_look(bundle: Bundle) -> EffectiveLook:
     """The bundle's embedded base look, resolved (its map paths are bundle-root-relative)."""
     if bundle.base_look is None:
@@ -662,23 +857,40 @@ def _lights_under(inp: Inputs, look: EffectiveLook) -> list[LightSetup]:
 
 
 def render(bundle: Bundle, look: EffectiveLook, mode: str, dtype: type = np.float64,
-           inputs: Inputs | None = None) -> np.ndarray:
+           inputs: Inputs | None = None, estimator: str = "mc", prefilter: bool = False,
+           shading_rate: int | None = None) -> np.ndarray:
     """The image I [H, W, 3] (``dtype``) of ``bundle`` under ``look`` in composite ``mode``
-    ('direct' or 'delta', §13). Delta: beauty + (D(look) - D(base look)), bracket first."""
+    ('direct' or 'delta', §13). Delta: beauty + (D(look) - D(base look)), bracket first; on a bundle
+    declaring composite:indirect, beauty + ((D(look) - D(base look)) + Dind) (indirect.md).
+
+    ``estimator`` ('mc' or 'analytic'), ``prefilter`` and ``shading_rate`` (None = S) are the
+    runtime request of spec/analytic.md: D is then :func:`.analytic_oracle.direct_image` (with the
+    defaults it is this module's §11/§12 image, computed here)."""
     if mode not in ("direct", "delta"):
         raise ValueError(f"mode must be 'direct' or 'delta', got {mode!r}")
     if mode == "delta" and "composite:delta" not in bundle.manifest.features:
         raise ValueError(f"{bundle.path}: delta mode needs a bundle declaring composite:delta "
                          f"(it declares {sorted(bundle.manifest.features)})")
     inp = inputs if inputs is not None else load_inputs(bundle, dtype)
-    d_look = direct_image(inp, effective_materials(bundle, look, dtype), _lights_under(inp, look))
+    direct = direct_image
+    S = max(inp.manifest.ss_geometry, inp.manifest.ss_uv)
+    if estimator != "mc" or prefilter or shading_rate not in (None, S):
+        from . import analytic_oracle
+
+        def direct(i: Inputs, mats: dict[int, ShadingMaterial], lights: list[LightSetup]) -> np.ndarray:
+            return analytic_oracle.direct_image(i, mats, lights, estimator, prefilter, shading_rate)
+    d_look = direct(inp, effective_materials(bundle, look, dtype), _lights_under(inp, look))
     if mode == "direct":
         check_finite_image(d_look)  # shading.md §12, RB-SHD-001: no pixel beyond float32
         return d_look
     base = base_look(bundle)
     if inp.beauty is None:
         raise ValueError(f"{bundle.path}: delta mode needs a beauty image")
-    d_base = direct_image(inp, effective_materials(bundle, base, dtype), _lights_under(inp, base))
-    img = inp.beauty + (d_look - d_base)
+    d_base = direct(inp, effective_materials(bundle, base, dtype), _lights_under(inp, base))
+    if "composite:indirect" in bundle.manifest.features:
+        # indirect.md: the whole change first, then added to the beauty
+        img = inp.beauty + ((d_look - d_base) + indirect_image(bundle, inp, look, base))
+    else:
+        img = inp.beauty + (d_look - d_base)
     check_finite_image(img)
     return img

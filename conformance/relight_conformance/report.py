@@ -7,7 +7,9 @@ largest channel error in units of the case's tolerance: black = 0, gray = up to 
 red = above it (for a tolerance of 0, any difference is red).
 
 Reject cases list the rule ids the case accepts (the error rules its input breaks) and the rule id
-the runtime's refusal line gave (conformance/README.md, the runtime protocol).
+the runtime's refusal line gave (conformance/README.md, the runtime protocol). Cases the runtime
+answered ``RELIGHT-UNSUPPORTED`` (an option of spec/analytic.md it lacks) are listed as skipped, with
+what it named; they are neither passed nor failed.
 """
 
 from __future__ import annotations
@@ -77,23 +79,35 @@ def _given(res: CaseResult) -> str:
     return "(accepted)" if res.returncode == 0 else "(none)"
 
 
+def _status(res: CaseResult) -> str:
+    return "pass" if res.passed else "skipped (unsupported)" if res.skipped else "**FAIL**"
+
+
 def _markdown(suite: SuiteResult) -> str:
     n_pass = sum(r.passed for r in suite.results)
+    n_skip = len(suite.skipped)
     lines = ["# Relight conformance report", "",
              f"- runtime: `{suite.runtime}`",
-             f"- cases: {len(suite.results)}, passed {n_pass}, failed {len(suite.results) - n_pass}",
+             f"- cases: {len(suite.results)}, passed {n_pass}, failed {len(suite.failures)}, "
+             f"skipped (unsupported) {n_skip}",
              f"- verdict: **{'PASS' if suite.passed else 'FAIL'}**",
              f"- wall time: {suite.seconds:.1f} s",
              "- metric: max over pixels and channels of |actual - expected| / max(peak |expected|, "
              f"{suite.floor:g}); actual must be finite", "",
-             "## Summary by feature", "", "| group | passed | total |", "|---|---|---|"]
-    for g, (p, t) in suite.by_group().items():
-        lines.append(f"| {g} | {p} | {t} |")
+             "## Summary by feature", "", "| group | passed | skipped (unsupported) | total |", "|---|---|---|---|"]
+    for g, (p, k, t) in suite.counts_by_group().items():
+        lines.append(f"| {g} | {p} | {k} | {t} |")
     fails = suite.failures
     if fails:
         lines += ["", "## Failures", ""]
         for r in fails:
             lines.append(f"- **{r.case.id}** — {r.reason}" + (f" (largest error at pixel {_where(r)})" if _where(r) else ""))
+    if suite.skipped:
+        lines += ["", "## Skipped (unsupported)", "", "The runtime answered `RELIGHT-UNSUPPORTED` to these cases' "
+                  "request (spec/analytic.md): it does not implement the option, so they are not judged.", "",
+                  "| case | request | unsupported |", "|---|---|---|"]
+        for r in suite.skipped:
+            lines.append(f"| {r.case.id} | `{' '.join(r.case.request())}` | {r.unsupported} |")
     rejects = [r for r in suite.results if r.case.expect == "reject"]
     if rejects:
         lines += ["", "## Refusals", "", "A reject case passes when the runtime's refusal line names one of the "
@@ -106,7 +120,7 @@ def _markdown(suite: SuiteResult) -> str:
     for r in suite.results:
         tol = f"{r.case.tolerance:g}" if r.case.expect == "image" else "reject"
         detail = r.reason.replace("|", "\\|")
-        lines.append(f"| {r.case.id} | {'pass' if r.passed else '**FAIL**'} | {_error(r)} | {tol} | {_where(r)} | "
+        lines.append(f"| {r.case.id} | {_status(r)} | {_error(r)} | {tol} | {_where(r)} | "
                      f"{r.seconds:.1f} | {detail} |")
     return "\n".join(lines) + "\n"
 
@@ -116,6 +130,7 @@ body { font-family: sans-serif; margin: 1.5em; background: #fafafa; }
 table { border-collapse: collapse; margin-bottom: 1.5em; }
 td, th { border: 1px solid #ccc; padding: 4px 8px; vertical-align: top; text-align: left; font-size: 13px; }
 .pass { color: #086b08; font-weight: bold; } .fail { color: #b00000; font-weight: bold; }
+.skip { color: #8a6d00; font-weight: bold; }
 img { image-rendering: pixelated; border: 1px solid #888; margin-right: 4px; }
 pre { max-width: 50em; white-space: pre-wrap; font-size: 11px; background: #eee; padding: 4px; }
 .desc { color: #555; }
@@ -130,13 +145,15 @@ def _html(suite: SuiteResult, images: dict[str, dict[str, str] | None]) -> str:
              f"<style>{_CSS}</style></head><body>",
              f"<h1>Relight conformance: <span class='{verdict.lower()}'>{verdict}</span></h1>",
              f"<p>runtime <code>{e(suite.runtime)}</code> &middot; {len(suite.results)} cases, {n_pass} passed, "
-             f"{len(suite.results) - n_pass} failed &middot; {suite.seconds:.1f} s</p>",
+             f"{len(suite.failures)} failed, {len(suite.skipped)} skipped (unsupported) &middot; "
+             f"{suite.seconds:.1f} s</p>",
              "<p>Images: expected and actual at the same scale (radiance / max(peak, floor), sRGB); difference = "
              "per-pixel error in units of the tolerance, gray up to 1, <span style='color:red'>red</span> above.</p>",
-             "<h2>Summary by feature</h2><table><tr><th>group</th><th>passed</th><th>total</th></tr>"]
-    for g, (p, t) in suite.by_group().items():
-        cls = "pass" if p == t else "fail"
-        parts.append(f"<tr><td><a href='#{e(g)}'>{e(g)}</a></td><td class='{cls}'>{p}</td><td>{t}</td></tr>")
+             "<h2>Summary by feature</h2><table><tr><th>group</th><th>passed</th><th>skipped (unsupported)</th>"
+             "<th>total</th></tr>"]
+    for g, (p, k, t) in suite.counts_by_group().items():
+        cls = "pass" if p + k == t else "fail"
+        parts.append(f"<tr><td><a href='#{e(g)}'>{e(g)}</a></td><td class='{cls}'>{p}</td><td>{k}</td><td>{t}</td></tr>")
     parts.append("</table>")
     group = None
     for r in suite.results:
@@ -146,7 +163,8 @@ def _html(suite: SuiteResult, images: dict[str, dict[str, str] | None]) -> str:
             group = r.case.group
             parts.append(f"<h2 id='{e(group)}'>{e(group)}</h2><table><tr><th>case</th><th>result</th>"
                          "<th>expected / actual / difference</th></tr>")
-        status = "<span class='pass'>pass</span>" if r.passed else "<span class='fail'>FAIL</span>"
+        status = ("<span class='pass'>pass</span>" if r.passed else "<span class='skip'>skipped (unsupported)</span>"
+                  if r.skipped else "<span class='fail'>FAIL</span>")
         info = [f"<b>{e(r.case.id)}</b><div class='desc'>{e(r.case.description)}</div>",
                 f"<div>{e(r.reason)}</div>"]
         if r.case.expect == "image":
@@ -155,8 +173,11 @@ def _html(suite: SuiteResult, images: dict[str, dict[str, str] | None]) -> str:
         else:
             info.append(f"<div>must be refused with one of: {e(', '.join(r.case.rules))}; "
                         f"refused with: <b>{e(_given(r))}</b></div>")
+        if r.case.request():
+            info.append(f"<div>request: <code>{e(' '.join(r.case.request()))}</code>"
+                        + (f"; unsupported: <b>{e(r.unsupported)}</b>" if r.skipped else "") + "</div>")
         info.append(f"<div class='desc'>checks: {e(', '.join(r.case.spec))}</div>")
-        if not r.passed and r.stderr.strip():
+        if not r.passed and not r.skipped and r.stderr.strip():
             info.append(f"<pre>{e(r.stderr.strip()[-2000:])}</pre>")
         imgs = images.get(r.case.id)
         cell = ""
@@ -181,7 +202,9 @@ def write_report(suite: SuiteResult, out: Path) -> Path:
     (out / "index.html").write_text(_html(suite, images))
     results = {
         "runtime": suite.runtime, "passed": suite.passed, "seconds": round(suite.seconds, 2),
-        "cases": [{"id": r.case.id, "group": r.case.group, "passed": r.passed, "reason": r.reason,
+        "skipped": len(suite.skipped),
+        "cases": [{"id": r.case.id, "group": r.case.group, "passed": r.passed, "skipped": r.skipped,
+                   "request": r.case.request(), "unsupported": r.unsupported, "reason": r.reason,
                    "error": None if r.comparison is None or not np.isfinite(r.comparison.error)
                    else r.comparison.error,
                    "pixel": None if r.comparison is None or r.comparison.pixel is None else list(r.comparison.pixel),

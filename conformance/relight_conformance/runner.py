@@ -2,10 +2,11 @@
 
 For each selected case the runner executes
 
-    RUNTIME... BUNDLE --look LOOK.json --mode direct|delta -o OUT.exr
+    RUNTIME... BUNDLE --look LOOK.json --mode direct|delta -o OUT.exr [REQUEST...]
 
-(the runtime command split like a shell would, then these arguments appended), with a per-case
-timeout, and judges the outcome:
+(the runtime command split like a shell would, then these arguments appended; REQUEST are the
+options of a spec/analytic.md case that differ from the defaults, ``--estimator analytic``,
+``--prefilter``, ``--shading-rate K``), with a per-case timeout, and judges the outcome:
 
 - an image case passes when the command exits 0 and writes a readable EXR with channels R, G, B
   (HALF or FLOAT) of the bundle's resolution, every value finite, and the metric
@@ -13,7 +14,11 @@ timeout, and judges the outcome:
 - a reject case passes when the command exits non-zero by itself (not killed by a signal, not
   timed out), writes no output file, prints no Python traceback, and its **refusal line** (the first
   stderr line matching :data:`REFUSAL_LINE`, ``RB-XXX-NNN: ...``) names one of the rule ids the case
-  accepts (the error rules its input breaks).
+  accepts (the error rules its input breaks);
+- a case with a REQUEST is *skipped (unsupported)*, neither passed nor failed, when the command
+  exits with status 2 by itself, writes no output file and prints a stderr line
+  ``RELIGHT-UNSUPPORTED: WHAT`` (:data:`UNSUPPORTED_LINE`): the runtime does not implement that
+  option. The same answer to a case without a REQUEST fails it.
 
 BUNDLE is the case's bundle directory or ``.usdz`` file, as its manifest entry names it.
 
@@ -44,7 +49,8 @@ from .metric import Comparison, compare
 
 __all__ = [
     "Case", "CaseResult", "SuiteResult", "load_cases", "select", "run_case", "run_suite", "read_rgb_exr",
-    "refused_with", "REFUSAL_LINE", "DEFAULT_TIMEOUT_S", "DEFAULT_JOBS",
+    "refused_with", "unsupported", "REFUSAL_LINE", "UNSUPPORTED_LINE", "UNSUPPORTED_STATUS", "DEFAULT_TIMEOUT_S",
+    "DEFAULT_JOBS",
 ]
 
 #: Per-case limit. Measured on this project's 2-core machine: the oracle runtime takes ~1 s per case
@@ -60,6 +66,10 @@ _TRACEBACK = "Traceback (most recent call last)"
 #: a colon. The first such line names the rule the runtime refused with; other lines (library
 #: diagnostics, more detail) are ignored.
 REFUSAL_LINE = re.compile(r"^(RB-[A-Z]+-[0-9]{3}):", re.M)
+#: The protocol's answer of a runtime that lacks an option a case requests (conformance/README.md):
+#: exit status UNSUPPORTED_STATUS and a stderr line ``RELIGHT-UNSUPPORTED: WHAT`` (group 1: WHAT).
+UNSUPPORTED_LINE = re.compile(r"^RELIGHT-UNSUPPORTED: *(\S.*?)\s*$", re.M)
+UNSUPPORTED_STATUS = 2
 
 
 @dataclass
@@ -79,6 +89,18 @@ class Case:
     tolerance: float = 0.0
     tolerance_reason: str = ""
     resolution: tuple[int, int] | None = None
+    estimator: str = "mc"  # spec/analytic.md §1: the runtime request (absent in the manifest = defaults)
+    prefilter: bool = False
+    shading_rate: int | None = None
+
+    def request(self) -> list[str]:
+        """The REQUEST arguments of the protocol: the options that differ from the defaults."""
+        out = [] if self.estimator == "mc" else ["--estimator", self.estimator]
+        if self.prefilter:
+            out.append("--prefilter")
+        if self.shading_rate is not None:
+            out += ["--shading-rate", str(self.shading_rate)]
+        return out
 
 
 @dataclass
@@ -94,6 +116,8 @@ class CaseResult:
     expected: np.ndarray | None = None
     actual: np.ndarray | None = None
     refused_with: str | None = None  # the rule id of the refusal line, if stderr has one
+    skipped: bool = False  # the runtime answered RELIGHT-UNSUPPORTED to a case with a request
+    unsupported: str | None = None  # WHAT of its RELIGHT-UNSUPPORTED line
 
 
 @dataclass
@@ -106,11 +130,26 @@ class SuiteResult:
 
     @property
     def passed(self) -> bool:
-        return all(r.passed for r in self.results)
+        """No case failed (skipped-unsupported cases are not failures)."""
+        return all(r.passed or r.skipped for r in self.results)
 
     @property
     def failures(self) -> list[CaseResult]:
-        return [r for r in self.results if not r.passed]
+        return [r for r in self.results if not r.passed and not r.skipped]
+
+    @property
+    def skipped(self) -> list[CaseResult]:
+        return [r for r in self.results if r.skipped]
+
+    def counts_by_group(self) -> dict[str, tuple[int, int, int]]:
+        """group -> (passed, skipped, total), groups in manifest order."""
+        out: dict[str, list[int]] = {}
+        for r in self.results:
+            g = out.setdefault(r.case.group, [0, 0, 0])
+            g[0] += int(r.passed)
+            g[1] += int(r.skipped)
+            g[2] += 1
+        return {k: (v[0], v[1], v[2]) for k, v in out.items()}
 
     def by_group(self) -> dict[str, tuple[int, int]]:
         """group -> (passed, total), groups in manifest order."""
@@ -137,6 +176,8 @@ def load_cases(cases_dir: str | os.PathLike = DEFAULT_CASES_DIR) -> tuple[dict, 
             rules=list(e.get("rules", [])), expected=root / e["expected"] if "expected" in e else None,
             tolerance=float(e.get("tolerance", 0.0)), tolerance_reason=e.get("toleranceReason", ""),
             resolution=tuple(e["resolution"]) if "resolution" in e else None,
+            estimator=e.get("estimator", "mc"), prefilter=bool(e.get("prefilter", False)),
+            shading_rate=int(e["shadingRate"]) if "shadingRate" in e else None,
         ))
     return man, out
 
@@ -183,6 +224,12 @@ def _last_line(text: str) -> str:
     return lines[-1][:300] if lines else ""
 
 
+def unsupported(stderr: str) -> str | None:
+    """WHAT of the first ``RELIGHT-UNSUPPORTED: WHAT`` line of ``stderr``; None when there is none."""
+    m = UNSUPPORTED_LINE.search(stderr)
+    return None if m is None else m.group(1)[:300]
+
+
 def refused_with(stderr: str) -> tuple[str, str] | None:
     """(rule id, the whole line) of the first refusal line in ``stderr``; None when there is none."""
     m = REFUSAL_LINE.search(stderr)
@@ -213,7 +260,8 @@ def run_case(case: Case, runtime: list[str], work_dir: Path, timeout: float = DE
     out = work_dir / (case.id.replace("/", "__") + ".exr")
     if out.exists():
         out.unlink()
-    argv = list(runtime) + [str(case.bundle), "--look", str(case.look), "--mode", case.mode, "-o", str(out)]
+    argv = list(runtime) + [str(case.bundle), "--look", str(case.look), "--mode", case.mode, "-o", str(out)] \
+        + case.request()
     t0 = time.monotonic()
     try:
         rc, err, timed_out = _execute(argv, timeout)
@@ -224,10 +272,19 @@ def run_case(case: Case, runtime: list[str], work_dir: Path, timeout: float = DE
     refusal = refused_with(err)
     res.refused_with = refusal[0] if refusal else None
     crash = None if rc is None else _crash(rc)
+    res.unsupported = unsupported(err) if rc == UNSUPPORTED_STATUS else None
     if timed_out:
         res.reason = f"timed out after {timeout:g} s"
     elif crash:
         res.reason = f"crashed: {crash}"
+    elif res.unsupported is not None and out.exists():
+        res.reason = f"exit {rc} (RELIGHT-UNSUPPORTED: {res.unsupported}) but wrote {out.name} anyway"
+    elif res.unsupported is not None and not case.request():
+        res.reason = (f"RELIGHT-UNSUPPORTED: {res.unsupported} for a case that requests no option "
+                      "(only --estimator, --prefilter and --shading-rate may be unsupported)")
+    elif res.unsupported is not None:
+        res.skipped = True
+        res.reason = f"skipped (unsupported: {res.unsupported})"
     elif case.expect == "reject":
         if rc == 0:
             res.reason = "accepted an invalid case (exit 0)" + (" and wrote an image" if out.exists() else "")
@@ -282,7 +339,8 @@ def run_suite(runtime: str | list[str], cases_dir: str | os.PathLike = DEFAULT_C
         def one(c: Case) -> CaseResult:
             r = run_case(c, argv, work, timeout, floor)
             if progress:
-                print(f"{'PASS' if r.passed else 'FAIL'} {c.id} ({r.seconds:.1f} s): {r.reason}", flush=True)
+                tag = "PASS" if r.passed else "SKIP" if r.skipped else "FAIL"
+                print(f"{tag} {c.id} ({r.seconds:.1f} s): {r.reason}", flush=True)
             return r
 
         with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:

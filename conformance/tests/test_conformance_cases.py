@@ -72,7 +72,7 @@ def test_every_case_is_complete() -> None:
 
 def test_spec_references_exist() -> None:
     """Every reference is a registered rule id or an existing heading anchor of a spec document."""
-    anchors = {d: _anchors(d) for d in ("README.md", "bundle.md", "shading.md", "look.md")}
+    anchors = {d: _anchors(d) for d in ("README.md", "bundle.md", "shading.md", "look.md", "analytic.md", "indirect.md")}
     for c in _manifest()["cases"]:
         for ref in c["spec"]:
             if ref.startswith("RB-"):
@@ -228,6 +228,26 @@ def test_delta_identity_is_the_beauty() -> None:
     c = _case("composite/delta-identity")
     beauty = _bundle(c["bundle"]).beauty()
     assert np.array_equal(read_rgb_exr(DEFAULT_CASES_DIR / c["expected"]), beauty.astype(np.float64))
+
+
+def test_indirect_identity_is_the_beauty() -> None:
+    c = _case("composite/indirect-identity")
+    beauty = _bundle(c["bundle"]).beauty()
+    assert "composite:indirect" in _bundle(c["bundle"]).manifest.features
+    assert np.array_equal(read_rgb_exr(DEFAULT_CASES_DIR / c["expected"]), beauty.astype(np.float64))
+
+
+def test_indirect_cases_need_the_indirect_term() -> None:
+    """Each composite/indirect case with a changed look: Dind moves the image by far more than the
+    tolerance, so a runtime that leaves it out (spec 1.0's delta) fails the case."""
+    ids = [c for c in _images() if c["id"].startswith("composite/indirect-") and c["id"] != "composite/indirect-identity"]
+    assert len(ids) >= 5
+    for c in ids:
+        b = _bundle(c["bundle"])
+        look = oracle.load_look_file(str(DEFAULT_CASES_DIR / c["look"]), b.manifest)
+        dind = oracle.indirect_image(b, oracle.load_inputs(b), look, oracle.base_look(b))
+        moved = np.abs(dind).max() / max(c["peak"], C.REFERENCE_FLOOR)
+        assert moved > 100 * c["tolerance"], (c["id"], moved)
 
 
 @lru_cache(maxsize=None)

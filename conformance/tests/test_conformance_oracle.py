@@ -187,3 +187,57 @@ def test_oracle_agrees_with_the_synthetic_room(tmp_path: Path) -> None:
     residual = (b.beauty().astype(np.float64) - D)[covered] - ambient.reshape(ids.shape + (3,))[covered]
     assert covered.sum() > 300
     assert np.abs(residual).max() <= 1e-5 * np.abs(D).max(), np.abs(residual).max()
+
+
+def test_fresnel_mean_of_the_diffuse_albedo() -> None:
+    """indirect.md: Fbar = R0 + (1 - R0)/21 is Schlick's F averaged over the cosine-weighted
+    hemisphere: 2 int_0^1 (1 - mu)^5 mu dmu = 1/21 (midpoint quadrature, 20000 steps: error ~1e-9)."""
+    mu = (np.arange(_QUAD_STEPS) + 0.5) / _QUAD_STEPS
+    r0 = 0.04
+    fbar = float(np.mean(2 * mu * (r0 + (1 - r0) * (1 - mu) ** 5)))
+    assert fbar == pytest.approx(r0 + (1 - r0) / 21, abs=1e-8)
+    e = oracle.SurfaceEntry((0.5, 0.25, 1.0), 0.6, r0, 50.0, None, None, 1.0)
+    np.testing.assert_allclose(oracle.effective_diffuse_albedo(e), np.array([0.5, 0.25, 1.0]) * (1 - 0.6 * fbar),
+                               rtol=1e-7)
+
+
+def test_indirect_image_by_hand(tmp_path: Path) -> None:
+    """Dind on pixels wholly covered by one surface (c = 1), with constant E per (surface, term),
+    against the formula written out: (a' sum_t w_t E_t - a sum_t E_t) / pi with a = rt + r Fbar, w_t the
+    product of the diffuse albedo ratios rt'/rt to the term's exponents; 0 where no re-shadable surface
+    is seen."""
+    from relight.model import IndirectIrradiance
+
+    data = synthetic.make_room(width=8, height=10, samples=2, page_size=4)
+    terms = [{}, {1: 1}, {2: 1}, {1: 2, 2: 1}]
+    a = {sid: np.array([[0.3, 0.2, 0.1], [0.2, 0.2, 0.2], [0.1, 0.3, 0.2], [0.05, 0.02, 0.04]]) * sid
+         for sid in (1, 2, 3, 4)}
+    a = {sid: v.astype(np.float32).astype(np.float64) for sid, v in a.items()}  # as FLOAT channels store them
+    ids = data.geometry.surface_id
+    data.indirect = IndirectIrradiance(terms, {sid: np.where((ids == sid)[None, ..., None], a[sid][:, None, None, :], 0.0)
+                                               .astype(np.float32) for sid in a}, "float")
+    b = relight.open_bundle(relight.write_bundle(tmp_path / "room", data))
+    look = oracle.resolve_look_doc({"relightLook": "1.0", "surfaces": {
+        "Floor": {"baseColor": [0.1, 0.5, 0.9]}, "BackWall": {"reflectivity": 0.0, "r0": 0.5}}}, b.manifest, str(tmp_path),
+        "<look>")
+    base = oracle.base_look(b)
+    got = oracle.indirect_image(b, oracle.load_inputs(b), look, base)
+
+    def rt(e):
+        return np.asarray(e.base_color) * (1 - e.reflectivity * (e.r0 + (1 - e.r0) / 21))
+
+    def a_spec(e):  # indirect.md §4: diffuse plus the colourless specular reflection r Fbar
+        return rt(e) + e.reflectivity * (e.r0 + (1 - e.r0) / 21)
+
+    name = {s.surface_id: s.name for s in b.manifest.surfaces}
+    kappa = {sid: rt(look.surfaces[name[sid]]) / rt(base.surfaces[name[sid]]) for sid in name}
+    w = [np.prod([kappa[s] ** e for s, e in t.items()], axis=0) if t else np.ones(3) for t in terms]
+    checked = 0
+    for sid in a:
+        new, old = a_spec(look.surfaces[name[sid]]), a_spec(base.surfaces[name[sid]])
+        want = (new * sum(wt * at for wt, at in zip(w, a[sid])) - old * a[sid].sum(0)) / math.pi
+        for y, x in zip(*np.nonzero(ids == sid)):
+            np.testing.assert_allclose(got[y, x], want, rtol=1e-12, atol=1e-15)
+            checked += 1
+    assert checked > 50 and np.abs(got[ids == 0]).max(initial=0.0) == 0.0
+    assert np.abs(got).max() > 0.01

@@ -86,7 +86,7 @@ PLUGINS: dict[str, tuple[str, list[str]]] = {
     "relight.render.cli": ("torch", ["render", "bench", "bench-contention"]),
     "relight.onnx.cli": ("onnx", ["export-onnx", "bench-onnx"]),
     "relight_conformance.cli": ("test", ["conformance"]),
-    "relight_tools.cli": ("tools", ["bake", "import-aovs", "maps", "reference", "compare"]),
+    "relight_tools.cli": ("tools", ["bake", "import-aovs", "maps", "reference", "compare", "ltc-fit"]),
 }
 
 

@@ -215,6 +215,28 @@ _TABLE: list[tuple[str, Severity, str, str, str]] = [
     ("RB-BTY-003", E, "beauty",
      "A runtime asked for delta mode MUST refuse a bundle that does not declare composite:delta.",
      "delta mode needs a bundle that declares composite:delta ({detail}); render in direct mode"),
+    # --- indirect irradiance terms (spec/indirect.md, since 1.2) -----------------------------
+    ("RB-IND-001", E, "indirect",
+     "A bundle declaring composite:indirect MUST also declare composite:delta and have both files.indirect and "
+     "relight.indirectTerms.",
+     "composite:indirect declared but {detail}"),
+    ("RB-IND-002", E, "indirect",
+     "relight.indirectTerms MUST be a string holding a JSON array of distinct objects, each mapping declared "
+     "surface ids (decimal strings) to integer exponents in 1..255 (the empty object is the constant term).",
+     "indirectTerms: {detail}"),
+    ("RB-IND-003", E, "indirect",
+     "The indirect file MUST be resolution-sized (W x H).",
+     "indirect file is {found}, expected {expected}"),
+    ("RB-IND-004", E, "indirect",
+     "The indirect file MUST have exactly the channels E.<sid>.<t>.R, .G, .B, HALF or FLOAT, for every declared "
+     "surface id sid and every term index t, and no other channel named E.*.",
+     "indirect channels: {detail}"),
+    ("RB-IND-005", E, "indirect",
+     "Every indirect irradiance value MUST be finite and >= 0.",
+     "indirect channel {channel}: {count} value(s) negative or not finite, first at {pixel}"),
+    ("RB-IND-006", W, "indirect",
+     "E.<sid>.<t> SHOULD be 0 at every pixel that surface sid does not cover (no geometry subsample of the pixel has that id).",
+     "surface {sid}: {count} pixel(s) it does not cover hold nonzero indirect irradiance, first at {pixel}"),
     # --- looks ------------------------------------------------------------------------------
     ("RB-LOOK-001", E, "looks",
      "A look MUST validate against spec/look.schema.json.",

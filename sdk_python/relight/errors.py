@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field
 
 from .codes import RULES, Severity
 
-__all__ = ["Location", "Finding", "Report", "RelightError", "finding"]
+__all__ = ["Location", "Finding", "Report", "RelightError", "InvalidRequest", "finding"]
 
 
 @dataclass(frozen=True)
@@ -88,6 +88,17 @@ class RelightError(Exception):
         stderr and exit non-zero."""
         f = self.finding
         return f"{f.code}: {prog}: {f.location}: {f.message}"
+
+
+class InvalidRequest(ValueError):
+    """A render request that is not valid for the bundle (spec/analytic.md §1: a shading rate that
+    does not divide S). Not a refused bundle (no rule id applies) and not an unsupported option:
+    ``relight render`` reports it like a bad command-line argument (exit status 2). ``detail`` is
+    the message without the argument's name."""
+
+    def __init__(self, message: str, detail: str | None = None) -> None:
+        super().__init__(message)
+        self.detail = detail if detail is not None else message
 
 
 @dataclass

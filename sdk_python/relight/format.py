@@ -1,30 +1,43 @@
-"""Constants of the Relight Bundle 1.1 format: names, versions, features and tolerances."""
+"""Constants of the Relight Bundle 1.2 format: names, versions, features and tolerances."""
 
 from __future__ import annotations
 
 __all__ = [
     "SPEC_VERSION", "SUPPORTED_MAJOR", "MANIFEST_NAME", "FEATURES", "GEOMETRY_FILE", "UV_FILE",
-    "PAGE_TABLE_FILE", "BEAUTY_FILE", "pool_file", "GEOMETRY_CHANNELS",
+    "PAGE_TABLE_FILE", "BEAUTY_FILE", "INDIRECT_FILE", "indirect_channel", "MAX_INDIRECT_EXPONENT", "pool_file", "GEOMETRY_CHANNELS",
     "UV_CHANNELS", "WORD_CHANNEL", "class_channel", "page_channel", "UNIT_TOLERANCE",
     "PARALLEL_LIMIT", "SAMPLE_SHAPE_TOLERANCE", "HALF_POSITION_RATIO", "HALF_EPSILON",
     "MAX_SS", "MAX_PAGE_SIZE", "DEFAULT_MEMORY_LIMIT",
 ]
 
-SPEC_VERSION = "1.1.0"
+SPEC_VERSION = "1.2.0"
 SUPPORTED_MAJOR = 1
-SUPPORTED_MINOR = 1
+SUPPORTED_MINOR = 2
 MANIFEST_NAME = "bundle.usda"
 
 #: Every feature a 1.0 reader knows (spec/bundle.md, features).
 FEATURES = frozenset({
     "light:disk", "light:rect", "visibility:paged", "composite:delta", "precision:half",
-    "gbuffer:splitSS", "maps:normal", "maps:height",
+    "gbuffer:splitSS", "maps:normal", "maps:height", "composite:indirect", "material:energyCompensation",
 })
 
 GEOMETRY_FILE = "gbuffer/geometry.exr"
 UV_FILE = "gbuffer/uv.exr"
 PAGE_TABLE_FILE = "visibility/page_table.exr"
 BEAUTY_FILE = "beauty/beauty.exr"
+#: composite:indirect (spec/indirect.md): the indirect irradiance terms at pixel resolution.
+INDIRECT_FILE = "indirect/indirect.exr"
+
+
+def indirect_channel(surface_id: int, term: int, component: str) -> str:
+    """Channel name of E_{surface_id, term}, component "R", "G" or "B" (spec/indirect.md §2)."""
+    return f"E.{surface_id}.{term}.{component}"
+
+
+#: Largest exponent of a surface in an indirect term (spec/indirect.md §2): a term of exponent e
+#: holds paths with e diffuse bounces on that surface; bakes store orders of a few bounces (the
+#: series falls with the albedo per bounce), so 255 is far beyond use and keeps exponents in 8 bits.
+MAX_INDIRECT_EXPONENT = 255
 
 
 def pool_file(light_index: int) -> str:

@@ -133,6 +133,7 @@ def resolve_look(doc: dict | None, man: Manifest, base_dir: str | None, where: s
             reflectivity=float(d.get("reflectivity", m.reflectivity)),
             r0=float(d.get("r0", m.r0)),
             shininess=float(d.get("shininess", m.shininess)),
+            energy_compensation=bool(d.get("energyCompensation", m.energy_compensation)),
         )
         sl = SurfaceLook(mat, s.normal_map, s.height_map, s.height_scale, in_bundle=True)
         # Field by field (spec/look.md §5): a member the look sets replaces the default binding,

@@ -17,19 +17,19 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, Vt
 from .codes import Severity
 from .errors import Finding, Location, finding
 from .format import (
-    FEATURES, MANIFEST_NAME, SPEC_VERSION, SUPPORTED_MAJOR, SUPPORTED_MINOR,
+    FEATURES, MANIFEST_NAME, MAX_INDIRECT_EXPONENT, SPEC_VERSION, SUPPORTED_MAJOR, SUPPORTED_MINOR,
 )
 from .files import write_text
 from .jsontext import LookTextError, parse_look_text
-from .limits import LOOK_FACTOR_MAX, SHININESS_MAX, light_radiance_problem
+from .limits import LOOK_FACTOR_MAX, MAX_LOOK_BYTES, SHININESS_MAX, light_radiance_problem
 from .model import Camera, Light, Manifest, Material, Surface
 
 __all__ = ["write_manifest", "parse_manifest", "KNOWN_KEYS", "asset_path_problem", "base_look_map_paths",
-           "SIMILARITY_TOLERANCE"]
+           "SIMILARITY_TOLERANCE", "indirect_terms_text", "parse_indirect_terms"]
 
 KNOWN_KEYS = frozenset({
     "specVersion", "features", "resolution", "ssGeometry", "ssUV", "pageSize", "precision", "files", "baseLook",
-    "baseLookMaps",
+    "baseLookMaps", "indirectTerms",
 })
 _SEMVER = re.compile(r"^(\d+)\.(\d+)\.(\d+)$")
 #: Relative tolerance for "rotation times uniform scale": float64 transforms built from float32
@@ -106,6 +106,8 @@ def write_manifest(path: str, man: Manifest, base_look: dict | None) -> None:
         data["baseLook"] = json.dumps(base_look, sort_keys=True)
     if man.base_look_maps is not None:
         data["baseLookMaps"] = {k: Sdf.AssetPath(v) for k, v in sorted(man.base_look_maps.items())}
+    if man.indirect_terms is not None:
+        data["indirectTerms"] = indirect_terms_text(man.indirect_terms)
     layer.customLayerData = {"relight": data}
 
     cam = UsdGeom.Camera.Define(stage, "/Bundle/Camera")
@@ -153,6 +155,8 @@ def write_manifest(path: str, man: Manifest, base_look: dict | None) -> None:
         a("relight:reflectivity", Sdf.ValueTypeNames.Float, custom=True).Set(float(s.material.reflectivity))
         a("relight:r0", Sdf.ValueTypeNames.Float, custom=True).Set(float(s.material.r0))
         a("relight:shininess", Sdf.ValueTypeNames.Float, custom=True).Set(float(s.material.shininess))
+        if s.material.energy_compensation:  # authored only when true: 1.0/1.1 manifests stay as they were
+            a("relight:energyCompensation", Sdf.ValueTypeNames.Bool, custom=True).Set(True)
         if s.normal_map:
             a("relight:normalMap", Sdf.ValueTypeNames.Asset, custom=True).Set(Sdf.AssetPath(s.normal_map))
         if s.height_map:
@@ -389,15 +393,67 @@ def _parse_manifest(path: str, P: _Parse) -> tuple[Manifest | None, dict | None,
     camera = _parse_camera(stage, P)
     lights, pools, mixed = _parse_lights(stage, P)
     surfaces = _parse_surfaces(stage, P)
+    indirect_terms = None
+    if "indirectTerms" in data:
+        indirect_terms, problem = parse_indirect_terms(data["indirectTerms"], {s.surface_id for s in surfaces})
+        if problem is not None:
+            P.add("RB-IND-002", Location(file=_M, pointer="/customLayerData/relight/indirectTerms"), detail=problem)
     if camera is None:
         camera = Camera(np.eye(4))
     man = Manifest(
         spec_version=ver, features=features, resolution=resolution, ss_geometry=sg, ss_uv=su,
         page_size=ints["pageSize"], precision=precision, files=files, camera=camera, lights=lights,
         surfaces=surfaces, meters_per_unit=float(mpu), up_axis=str(up), light_pool_files=pools,
-        mixed_pages=mixed, base_look_maps=base_look_maps, extra={k: data[k] for k in set(data) - KNOWN_KEYS},
+        mixed_pages=mixed, base_look_maps=base_look_maps, indirect_terms=indirect_terms,
+        extra={k: data[k] for k in set(data) - KNOWN_KEYS},
     )
     return man, base_look, P.findings
+
+
+def indirect_terms_text(terms: list[dict[int, int]]) -> str:
+    """The manifest's ``indirectTerms`` string (spec/indirect.md §2): the JSON text of the term list,
+    surface ids as decimal keys in ascending numeric order, on one line."""
+    return json.dumps([{str(k): int(e) for k, e in sorted(t.items())} for t in terms])
+
+
+def parse_indirect_terms(v: Any, surface_ids: set[int]) -> tuple[list[dict[int, int]] | None, str | None]:
+    """Read ``indirectTerms`` (spec/indirect.md §2): (terms, None), or (None, what is wrong) for
+    RB-IND-002. ``surface_ids``: the declared surface ids every key must name."""
+    if not isinstance(v, str):
+        return None, f"is {type(v).__name__}, expected a string holding a JSON array"
+    if len(v.encode("utf-8", "surrogatepass")) > MAX_LOOK_BYTES:
+        return None, f"the text is over {MAX_LOOK_BYTES} bytes"
+
+    def pairs(items: list[tuple[str, Any]]) -> dict:
+        keys = [k for k, _ in items]
+        dup = sorted({k for k in keys if keys.count(k) > 1})
+        if dup:
+            raise ValueError(f"a term repeats the surface id(s) {dup}")
+        return dict(items)
+
+    try:
+        doc = json.loads(v, object_pairs_hook=pairs)
+    except RecursionError:
+        return None, "nests too deep"
+    except ValueError as e:
+        return None, f"not JSON: {e}"
+    if not isinstance(doc, list):
+        return None, f"is a JSON {type(doc).__name__}, expected an array of objects"
+    out: list[dict[int, int]] = []
+    for t, term in enumerate(doc):
+        if not isinstance(term, dict):
+            return None, f"term {t} is a JSON {type(term).__name__}, expected an object"
+        parsed: dict[int, int] = {}
+        for key, e in term.items():
+            if not re.fullmatch(r"[1-9][0-9]*", key) or int(key) not in surface_ids:
+                return None, f"term {t}: key {key!r} is not a declared surface id (declared: {sorted(surface_ids)})"
+            if isinstance(e, bool) or not isinstance(e, int) or not 1 <= e <= MAX_INDIRECT_EXPONENT:
+                return None, f"term {t}: the exponent of surface {key} is {e!r}, expected an integer in 1..{MAX_INDIRECT_EXPONENT}"
+            parsed[int(key)] = e
+        if parsed in out:
+            return None, f"term {t} repeats term {out.index(parsed)} ({json.dumps(term)})"
+        out.append(parsed)
+    return out, None
 
 
 def _parse_base_look_maps(v: Any, base_look: dict | None, look_readable: bool, minor: int,
@@ -634,6 +690,12 @@ def _parse_surfaces(stage: Usd.Stage, P: _Parse) -> list[Surface]:
                 P.add("RB-SRF-004", loc, field=key, found=v)
         if not _finite(mat.shininess) or not 0 <= mat.shininess <= SHININESS_MAX:
             P.add("RB-SRF-004", loc, field="shininess", found=mat.shininess)
+        ec = _attr(prim, "relight:energyCompensation")  # bundle.md §7: a bool, or an integer (nonzero = true)
+        if ec is not None:
+            if isinstance(ec, (bool, int)):
+                mat.energy_compensation = bool(ec)
+            else:
+                P.add("RB-MAN-003", loc, field="relight:energyCompensation", detail=f"is {ec!r}, expected a bool")
         s = Surface(prim.GetName(), int(sid), mat)
         for key, attr in (("normal_map", "relight:normalMap"), ("height_map", "relight:heightMap")):
             v = _attr(prim, attr)

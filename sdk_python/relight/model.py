@@ -20,6 +20,7 @@ __all__ = [
     "GeometryBuffer",
     "UVBuffer",
     "LightVisibility",
+    "IndirectIrradiance",
     "BundleData",
     "PAGE_OCCLUDED",
     "PAGE_LIT",
@@ -83,12 +84,15 @@ class Light:
 
 @dataclass
 class Material:
-    """The spec's material: Lambert + Torrance-Sparrow dielectric blended by reflectivity r."""
+    """The spec's material: Lambert + Torrance-Sparrow dielectric blended by reflectivity r.
+    ``energy_compensation``: the diffuse weight 1 - E_spec(n.w_o) of spec/shading.md §10.2 instead
+    of 1 - F (spec 1.2; False is the 1.0 model)."""
 
     base_color: tuple[float, float, float] = (0.8, 0.8, 0.8)
     reflectivity: float = 0.5
     r0: float = 0.04
     shininess: float = 200.0
+    energy_compensation: bool = False
 
 
 @dataclass
@@ -127,6 +131,9 @@ class Manifest:
     #: base look -> the bundle-relative file it names. None when the field is absent (a 1.0 bundle):
     #: then the strings are the file paths themselves.
     base_look_maps: dict[str, str] | None = None
+    #: customLayerData relight.indirectTerms (spec 1.2, spec/indirect.md): term t = {surface id:
+    #: exponent >= 1}, {} the constant term. None when the bundle has no indirect terms.
+    indirect_terms: list[dict[int, int]] | None = None
     extra: dict[str, object] = field(default_factory=dict)
 
     @property
@@ -190,10 +197,24 @@ class LightVisibility:
 
 
 @dataclass
+class IndirectIrradiance:
+    """The indirect irradiance terms of ``composite:indirect`` (spec/indirect.md). ``terms``: term t =
+    {surface id: exponent >= 1}, {} the constant term; ``E``: surface id -> float32 [T, H, W, 3]
+    (T = len(terms)), ``E[sid][t]`` the irradiance E_{sid,t} at pixel resolution, 0 where the surface
+    does not cover the pixel, one entry for every declared surface. ``storage``: the channel type a
+    writer stores (``"half"`` or ``"float"``); a reader reports the stored type."""
+
+    terms: list[dict[int, int]]
+    E: dict[int, np.ndarray]
+    storage: Precision = "half"
+
+
+@dataclass
 class BundleData:
     """Everything a writer needs to write a bundle. ``beauty``: float32 [H, W, 3] or None;
     ``base_look``: a look dict (spec/look.schema.json) or None; ``maps``: bundle-relative path ->
-    file bytes of maps to include; ``visibility``: one per light, in light index order."""
+    file bytes of maps to include; ``visibility``: one per light, in light index order;
+    ``indirect``: the indirect irradiance terms (written with ``composite:indirect``) or None."""
 
     camera: Camera
     lights: list[Light]
@@ -213,3 +234,4 @@ class BundleData:
     maps: dict[str, bytes] = field(default_factory=dict)
     meters_per_unit: float = 1.0
     up_axis: str = "Y"
+    indirect: IndirectIrradiance | None = None

@@ -19,10 +19,10 @@ from .errors import Finding, Location, RelightError, finding
 from .exrio import ExrFormatError, ExrHeader, parse_header, read_channels
 from .format import (
     DEFAULT_MEMORY_LIMIT, GEOMETRY_CHANNELS, ID_CHANNEL, UV_CHANNELS, WORD_CHANNEL, class_channel,
-    page_channel,
+    indirect_channel, page_channel,
 )
 from .manifest import parse_manifest
-from .model import NO_PAGE, PAGE_MIXED, GeometryBuffer, LightVisibility, Manifest, UVBuffer
+from .model import NO_PAGE, PAGE_MIXED, GeometryBuffer, IndirectIrradiance, LightVisibility, Manifest, UVBuffer
 from .source import Source, UsdzSource, open_source
 
 __all__ = ["Bundle", "open_bundle", "declared_bytes"]
@@ -43,6 +43,9 @@ def declared_bytes(man: Manifest) -> dict[str, int]:
         out[f"pool:{l.name}"] = man.mixed_pages.get(l.index, 0) * p * p * 4 * l.num_words
     if "beauty" in man.files:
         out["beauty"] = w * h * 3 * 4
+    if "indirect" in man.files and man.indirect_terms is not None:
+        # loaded as float32 whatever the stored type: 3 channels per (surface, term)
+        out["indirect"] = w * h * 3 * 4 * len(man.surfaces) * len(man.indirect_terms)
     return out
 
 
@@ -95,6 +98,11 @@ class Bundle:
     def beauty(self) -> np.ndarray | None:
         """float32 [H, W, 3] beauty image, or None when the bundle has none."""
         return self._cached("beauty", lambda: load_beauty(self, _Ctx(True, [])))  # type: ignore[return-value]
+
+    def indirect(self) -> IndirectIrradiance | None:
+        """The indirect irradiance terms (spec/indirect.md): terms and, per declared surface id,
+        float32 [T, H, W, 3]; None when the bundle has no ``files.indirect``."""
+        return self._cached("indirect", lambda: load_indirect(self, _Ctx(True, [])))  # type: ignore[return-value]
 
     def read_file(self, rel: str) -> bytes:
         return self.source.read(rel)
@@ -158,7 +166,7 @@ def check_memory(man: Manifest, limit: int, ctx: _Ctx) -> None:
 
 
 def _header(b: Bundle, key: str, ctx: _Ctx) -> tuple[str, ExrHeader] | None:
-    rel = b.manifest.files.get(key) if key in ("geometry", "uv", "pageTable", "beauty") else key
+    rel = b.manifest.files.get(key) if key in ("geometry", "uv", "pageTable", "beauty", "indirect") else key
     if rel is None:
         return None
     if not b.source.exists(rel):
@@ -358,3 +366,59 @@ def load_beauty(b: Bundle, ctx: _Ctx) -> np.ndarray | None:
     if ch is None:
         return None
     return np.stack([ch[c].astype(np.float32) for c in "RGB"], axis=-1)
+
+
+def load_indirect(b: Bundle, ctx: _Ctx) -> IndirectIrradiance | None:
+    """The indirect file (spec/indirect.md §2): size (RB-IND-003), channels (RB-IND-004) and values
+    (RB-IND-005) checked; None when the bundle has no ``files.indirect`` or the part is unusable."""
+    m = b.manifest
+    if "indirect" not in m.files:
+        return None
+    terms = m.indirect_terms
+    if terms is None:
+        if not any(f.code == "RB-IND-002" for f in ctx.findings):  # malformed terms are reported once, there
+            ctx.add("RB-IND-001", Location(file="bundle.usda", pointer="/customLayerData/relight"),
+                    detail="files.indirect is set but relight.indirectTerms is missing")
+        return None
+    got = _header(b, "indirect", ctx)
+    if got is None:
+        return None
+    rel, hdr = got
+    ok = _size(hdr, rel, m.resolution, "RB-IND-003", ctx)
+    sids = sorted(s.surface_id for s in m.surfaces)
+    expected = [indirect_channel(sid, t, c) for sid in sids for t in range(len(terms)) for c in "RGB"]
+    missing = [c for c in expected if c not in hdr.channels]
+    wrong = [c for c in expected if c in hdr.channels and hdr.channels[c] not in ("half", "float")]
+    extra = sorted(set(c for c in hdr.channels if c.startswith("E.")) - set(expected))
+    for what, names in (("missing", missing), ("not HALF or FLOAT", wrong), ("not a (surface, term) of the manifest", extra)):
+        if names:
+            more = f" and {len(names) - 4} more" if len(names) > 4 else ""
+            ctx.add("RB-IND-004", Location(file=rel, channel=names[0]),
+                    detail=f"{', '.join(names[:4])}{more} {'are' if len(names) > 1 else 'is'} {what} "
+                    f"({len(sids)} surfaces x {len(terms)} terms x RGB expected)")
+            ok = False
+    if not ok:
+        return None
+    ch = _decode(b, rel, hdr, ctx)
+    if ch is None:
+        return None
+    h, w = m.height, m.width
+    E: dict[int, np.ndarray] = {}
+    for sid in sids:
+        arr = np.empty((len(terms), h, w, 3), np.float32)
+        for t in range(len(terms)):
+            for k, c in enumerate("RGB"):
+                name = indirect_channel(sid, t, c)
+                v = ch[name].astype(np.float32)
+                bad = ~(np.isfinite(v) & (v >= 0))
+                if bad.any():
+                    y, x = np.argwhere(bad)[0]
+                    ctx.add("RB-IND-005", Location(file=rel, channel=name, pixel=(int(x), int(y))), channel=name,
+                            count=int(bad.sum()), pixel=(int(x), int(y)))
+                    ok = False
+                arr[t, :, :, k] = v
+        E[sid] = arr
+    if not ok:
+        return None
+    storage = "half" if all(hdr.channels[c] == "half" for c in expected) else "float"
+    return IndirectIrradiance([dict(t) for t in terms], E, storage)

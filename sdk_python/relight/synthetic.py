@@ -33,11 +33,13 @@ import tempfile
 
 import numpy as np
 
-from .model import BundleData, Camera, GeometryBuffer, Light, LightVisibility, Material, Surface, UVBuffer
+from .model import (BundleData, Camera, GeometryBuffer, IndirectIrradiance, Light, LightVisibility, Material, Surface,
+                    UVBuffer)
 from .visibility import PageBuilder
 
 __all__ = [
     "make_room",
+    "make_indirect",
     "make_tile_normal_map",
     "ROOM_HALF_WIDTH",
     "ROOM_HEIGHT",
@@ -799,3 +801,26 @@ def make_room(
         meters_per_unit=1.0,
         up_axis="Y",
     )
+
+
+def make_indirect(data: BundleData, terms: list[dict[int, int]], storage: str = "half", seed: int = 3) -> IndirectIrradiance:
+    """Smooth positive E_{sigma,t} for every declared surface (spec/indirect.md: tests and conformance
+    cases need well-defined inputs, not a light transport solution), 0 on pixels sigma does not cover (no
+    geometry subsample with its id, RB-IND-006), falling by 0.4 per order like a path series, a
+    different pattern and tint per (surface, term) so that a swapped weight shows."""
+    W, H = data.resolution
+    sg = data.ss_geometry
+    gid = np.asarray(data.geometry.surface_id).reshape(H, sg, W, sg)
+    yy, xx = np.mgrid[0:H, 0:W]
+    rng = np.random.default_rng(seed)
+    E = {}
+    for s in data.surfaces:
+        covers = (gid == s.surface_id).any(axis=(1, 3))
+        arr = np.zeros((len(terms), H, W, 3), np.float32)
+        for t, term in enumerate(terms):
+            amp = rng.uniform(0.2, 1.0, 3)
+            fx, fy, ph = rng.uniform(0.5, 3.0), rng.uniform(0.5, 3.0), rng.uniform(0.0, 2 * math.pi)
+            wave = 1.0 + 0.5 * np.sin(2 * math.pi * fx * xx / W + ph) * np.cos(2 * math.pi * fy * yy / H)
+            arr[t] = np.where(covers[..., None], amp * wave[..., None] * 0.4 ** sum(term.values()), 0.0)
+        E[s.surface_id] = arr
+    return IndirectIrradiance([dict(t) for t in terms], E, storage)

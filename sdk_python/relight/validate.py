@@ -23,7 +23,7 @@ from .limits import MAX_MAP_FILE_BYTES
 from .maps import MapError, MapTooLarge, load_height_map, load_normal_map
 from .model import PAGE_MIXED, Manifest
 from .reader import (
-    Bundle, _Ctx, _parse, check_memory, load_beauty, load_geometry, load_light_visibility,
+    Bundle, _Ctx, _parse, check_memory, load_beauty, load_geometry, load_indirect, load_light_visibility,
     load_page_table, load_uv,
 )
 from .source import UsdzSource, open_source
@@ -92,6 +92,9 @@ def validate(path: str | os.PathLike, memory_limit: int = DEFAULT_MEMORY_LIMIT) 
         y, x = np.argwhere(bad)[0]
         rep.add("RB-BTY-001", Location(file=man.files["beauty"], pixel=(int(x), int(y))),
                 detail=f"{int(bad.sum())} pixels are not finite, first at {(int(x), int(y))}")
+    ind = load_indirect(b, ctx)
+    if ind is not None and geo is not None:
+        _check_indirect_coverage(b, ind, geo.surface_id, rep)
     _check_features(b, rep)
     _check_looks(b, rep)
     return _dedupe(rep)
@@ -272,6 +275,20 @@ def _check_visibility(b: Bundle, light, vis, covered: np.ndarray | None, rep: Re
                 light=light.name, count=uniform, pixel=first)
 
 
+def _check_indirect_coverage(b: Bundle, ind, sid_g: np.ndarray, rep: Report) -> None:
+    """RB-IND-006: E of a surface is 0 at the pixels it does not cover (spec/indirect.md §2)."""
+    m = b.manifest
+    s = m.ss_geometry
+    per_pixel = sid_g.reshape(m.height, s, m.width, s)
+    for sid, E in sorted(ind.E.items()):
+        covers = (per_pixel == sid).any(axis=(1, 3))
+        stray = ~covers & (E != 0).any(axis=(0, 3))
+        if stray.any():
+            x, y = _first(stray)
+            rep.add("RB-IND-006", Location(file=m.files["indirect"], pixel=(x, y)), sid=sid, count=int(stray.sum()),
+                    pixel=(x, y))
+
+
 def _check_features(b: Bundle, rep: Report) -> None:
     m = b.manifest
     declared = set(m.features)
@@ -286,8 +303,22 @@ def _check_features(b: Bundle, rep: Report) -> None:
         used.add("maps:normal")
     if any(s.height_map for s in m.surfaces) or any(isinstance(v, dict) and v.get("heightMap") for v in look_s.values()):
         used.add("maps:height")
+    if "indirect" in m.files or m.indirect_terms is not None:
+        used.add("composite:indirect")
+    if (any(s.material.energy_compensation for s in m.surfaces)
+            or any(isinstance(v, dict) and v.get("energyCompensation") is True for v in look_s.values())):
+        used.add("material:energyCompensation")
     for f in sorted(used - declared):
         rep.add("RB-FEA-003", Location(file=MANIFEST_NAME, pointer="/customLayerData/relight/features"), found=f)
+    if "composite:indirect" in declared:
+        terms_reported = any(f.code == "RB-IND-002" for f in rep.findings)
+        missing = [what for what, ok in (("composite:delta is not declared", "composite:delta" in declared),
+                                         ("files.indirect is missing", "indirect" in m.files),
+                                         ("indirectTerms is missing", m.indirect_terms is not None or terms_reported))
+                   if not ok]
+        if missing:
+            rep.add("RB-IND-001", Location(file=MANIFEST_NAME, pointer="/customLayerData/relight"),
+                    detail="; ".join(missing))
     if "composite:delta" in declared:
         missing = [k for k, ok in (("beauty", "beauty" in m.files), ("baseLook", b.base_look is not None)) if not ok]
         if missing:

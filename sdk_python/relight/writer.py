@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from .format import (
-    BEAUTY_FILE, GEOMETRY_CHANNELS, GEOMETRY_FILE, ID_CHANNEL, MANIFEST_NAME, PAGE_TABLE_FILE,
-    SPEC_VERSION, UV_CHANNELS, UV_FILE, WORD_CHANNEL, class_channel, page_channel, pool_file,
+    BEAUTY_FILE, GEOMETRY_CHANNELS, GEOMETRY_FILE, ID_CHANNEL, INDIRECT_FILE, MANIFEST_NAME, PAGE_TABLE_FILE,
+    SPEC_VERSION, UV_CHANNELS, UV_FILE, WORD_CHANNEL, class_channel, indirect_channel, page_channel, pool_file,
 )
 from .exrio import write_exr
 from .files import atomic_output, write_bytes
@@ -36,6 +36,8 @@ def features_of(data: BundleData) -> list[str]:
     f |= {f"light:{l.shape}" for l in data.lights}
     if data.beauty is not None and data.base_look is not None:
         f.add("composite:delta")
+    if data.indirect is not None:
+        f.add("composite:indirect")
     if "half" in data.precision.values():  # G-buffer channels only (a half beauty needs no feature)
         f.add("precision:half")
     if data.ss_geometry != data.ss_uv:
@@ -45,6 +47,9 @@ def features_of(data: BundleData) -> list[str]:
         f.add("maps:normal")
     if any(s.height_map for s in data.surfaces) or any(v.get("heightMap") for v in look_surfaces.values()):
         f.add("maps:height")
+    if (any(s.material.energy_compensation for s in data.surfaces)
+            or any(v.get("energyCompensation") is True for v in look_surfaces.values())):
+        f.add("material:energyCompensation")
     return sorted(f)
 
 
@@ -69,6 +74,33 @@ def _check(data: BundleData) -> None:
             raise ValueError(f"map path {rel!r} must be relative and inside the bundle")
     if data.beauty is not None and tuple(data.beauty.shape) != (h, w, 3):
         raise ValueError(f"beauty has shape {tuple(data.beauty.shape)}, expected {(h, w, 3)}")
+    if data.indirect is not None:
+        _check_indirect(data)
+
+
+def _check_indirect(data: BundleData) -> None:
+    """composite:indirect needs composite:delta and E for exactly the declared surfaces (spec/indirect.md)."""
+    from .manifest import parse_indirect_terms, indirect_terms_text
+
+    ind = data.indirect
+    w, h = data.resolution
+    if data.beauty is None or data.base_look is None:
+        raise ValueError("indirect terms need a beauty and a base look (composite:indirect requires composite:delta)")
+    sids = {s.surface_id for s in data.surfaces}
+    _, problem = parse_indirect_terms(indirect_terms_text(ind.terms), sids)
+    if problem is not None:
+        raise ValueError(f"indirect terms: {problem}")
+    if set(ind.E) != sids:
+        raise ValueError(f"indirect E has surface ids {sorted(ind.E)}, expected the declared {sorted(sids)}")
+    if ind.storage not in ("half", "float"):
+        raise ValueError(f"indirect storage {ind.storage!r}: use 'half' or 'float'")
+    for sid, a in ind.E.items():
+        if tuple(a.shape) != (len(ind.terms), h, w, 3):
+            raise ValueError(f"indirect E[{sid}] has shape {tuple(a.shape)}, expected {(len(ind.terms), h, w, 3)}")
+        if not np.all(np.isfinite(a) & (a >= 0)):
+            raise ValueError(f"indirect E[{sid}] has negative or non-finite values (RB-IND-005)")
+        if ind.storage == "half" and np.any(np.isinf(np.asarray(a, np.float16))):
+            raise ValueError(f"indirect E[{sid}] exceeds half range (65504); store it as float")
 
 
 def write_bundle(path: str | os.PathLike, data: BundleData, overwrite: bool = False) -> Path:
@@ -136,6 +168,14 @@ def _write_parts(root: Path, data: BundleData) -> None:
         write_exr(root / BEAUTY_FILE, {c: np.asarray(data.beauty[..., i], dt) for i, c in enumerate("RGB")},
                   {"relight:part": "beauty"})
         files["beauty"] = BEAUTY_FILE
+    if data.indirect is not None:
+        (root / "indirect").mkdir()
+        ind = data.indirect
+        dt = _NP[ind.storage]
+        write_exr(root / INDIRECT_FILE, {indirect_channel(sid, t, c): np.asarray(ind.E[sid][t, :, :, k], dt)
+                                         for sid in sorted(ind.E) for t in range(len(ind.terms))
+                                         for k, c in enumerate("RGB")}, {"relight:part": "indirect"})
+        files["indirect"] = INDIRECT_FILE
     for rel, blob in data.maps.items():
         (root / rel).parent.mkdir(parents=True, exist_ok=True)
         write_bytes(root / rel, blob)
@@ -149,6 +189,7 @@ def _write_parts(root: Path, data: BundleData) -> None:
         files=files, camera=data.camera, lights=data.lights, surfaces=data.surfaces,
         meters_per_unit=data.meters_per_unit, up_axis=data.up_axis, light_pool_files=pools, mixed_pages=mixed,
         base_look_maps={p: p for p in look_maps} if look_maps else None,
+        indirect_terms=[dict(t) for t in data.indirect.terms] if data.indirect is not None else None,
     )
     # The manifest goes last: without it the temporary directory is not a bundle at all.
     write_manifest(str(root / MANIFEST_NAME), man, json.loads(json.dumps(data.base_look)) if data.base_look else None)

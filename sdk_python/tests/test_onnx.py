@@ -12,7 +12,7 @@ import onnxruntime as ort
 import pytest
 
 import relight
-from relight.onnx.graph import GRAPH_FEATURES, OPSET, build_graph, interface_markdown
+from relight.onnx.graph import GRAPH_FEATURES, OPSET, albedo_inputs, build_graph, interface_markdown
 from relight.onnx.runtime import OnnxRenderer
 from relight.synthetic import make_room
 
@@ -73,6 +73,8 @@ def test_dynamic_axes(model: onnx.ModelProto) -> None:
             "mat_uv": np.tile([1, 1, 1, 0, 0, 0], (M, 1)).astype(np.float32),
             "mat_map": np.tile([0, X, 1], (M, 1)).astype(np.int64),
             "texels": np.tile([0, 0, 1], (X, 1)).astype(np.float32),
+            "mat_energy": rng.integers(0, 2, M).astype(np.float32),
+            **albedo_inputs(),
         }
         out = sess.run(["L_o"], feeds)[0]
         assert out.shape == (S, 3) and np.isfinite(out).all()

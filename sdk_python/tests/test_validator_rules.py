@@ -18,6 +18,7 @@ from relight.format import WORD_CHANNEL
 from relight.imageio import write_png
 from relight.model import NO_PAGE
 
+from indirect_cases import rule_cases as indirect_rule_cases
 from minimal import minimal_bundle_data
 from mutate import edit_exr, edit_text
 
@@ -294,7 +295,7 @@ def _custom_cases() -> dict[str, Callable[[Path], Path]]:
     }
 
 
-CUSTOM = _custom_cases()
+CUSTOM = _custom_cases() | indirect_rule_cases()
 RUNTIME_ONLY = {"RB-FEA-002", "RB-BTY-003",  # runtime refusals, not bundle defects: test_format.py, test_onnx.py
                 "RB-SHD-001"}  # an image beyond float32: test_robustness.py
 
@@ -324,7 +325,7 @@ def test_rule_is_flagged(code: str, bundle: Path) -> None:
         # The reader refuses what the validator calls an error, with a coded error, never a crash.
         with pytest.raises(relight.RelightError):
             b = relight.open_bundle(target)
-            b.geometry(), b.uv(), b.beauty()
+            b.geometry(), b.uv(), b.beauty(), b.indirect()
             for l in b.manifest.lights:
                 b.visibility(l.index)
             # Deep checks (finiteness, unit vectors, ids, looks) belong to the validator only; the
@@ -338,7 +339,7 @@ def test_rule_is_flagged(code: str, bundle: Path) -> None:
 # Errors found by the validator's whole-array checks; the lazy reader does not scan for them.
 _VALIDATOR_ONLY = {
     "RB-GB-004", "RB-GB-005", "RB-GB-006", "RB-GB-007", "RB-SRF-002", "RB-BTY-001", "RB-BTY-002",
-    "RB-LOOK-003", "RB-FEA-003",
+    "RB-LOOK-003", "RB-FEA-003", "RB-IND-001",
 }
 
 

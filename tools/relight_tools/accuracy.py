@@ -20,6 +20,16 @@ light samples (the same samples for every pixel: a smooth, structured error), an
 S x S shading subsamples against the pixel-area integral that the reference estimates (dominant
 with tiled normal maps). ``reference noise`` is the PSNR of the reference itself (its MSE is
 mean((R1 - R2)^2) / 4 for the mean of two independent halves): errors close to it are not resolved.
+
+**Delta mode** (:func:`run_delta_bench`, ``relight bench-scenes`` unless ``--no-delta``): per scene one
+bake with a path-traced beauty and the indirect terms (``relight bake --indirect``), and per changed
+Look (:data:`DELTA_LOOKS`: a diffuse colour change of the walls, a new tile relief) the delta image
+without and with indirect re-shading (spec/indirect.md) against Mitsuba's *full* path tracing of the
+changed Look (the ``path`` integrator at the scene's ``max_depth``, the relight BSDF, two
+independent halves). Figures on the interior pixels: the bias sum(img - ref) / sum(ref) (all
+channels; also per channel and on the changed surfaces alone), mean HDR-FLIP and PSNR, with the
+reference's own noise (FLIP and PSNR of one half against the other). The bytes per pixel of the
+indirect file against the rest of the bundle are reported with them.
 """
 
 from __future__ import annotations
@@ -39,7 +49,8 @@ from tqdm import tqdm
 from relight.files import atomic_output, write_text
 
 __all__ = ["Setting", "ScenePoint", "DEFAULT_SETTINGS", "QUICK_SETTINGS", "DEFAULT_REF_SPP", "LOOKS", "interior_mask",
-           "masked_metrics", "run_scene_bench", "add_bench_scenes_command"]
+           "masked_metrics", "run_scene_bench", "add_bench_scenes_command", "DeltaSetting", "DeltaPoint",
+           "DEFAULT_DELTA", "QUICK_DELTA", "DELTA_LOOKS", "delta_bias", "run_delta_bench"]
 
 
 @dataclass(frozen=True)
@@ -354,24 +365,321 @@ def _picture(path: Path, scene: str, look: str, ref: np.ndarray, mask: np.ndarra
     plt.close(fig)
 
 
+# ------------------------------------------------------------------------------------------------
+# Delta mode against full path tracing (module docstring, "Delta mode")
+
+
+@dataclass(frozen=True)
+class DeltaSetting:
+    """The bake of a delta point: SS, light samples (``relight bake --samples`` syntax), beauty
+    samples per pixel, and the indirect terms' order and hemisphere paths per pixel (None: the
+    bake's defaults, relight_tools.indirect.DEFAULT_ORDER / DEFAULT_SPP)."""
+
+    ss_geometry: int = 2
+    ss_uv: int = 4
+    samples: str = "64"
+    beauty_spp: int = 1024
+    indirect_order: int | None = None
+    indirect_spp: int | None = None
+
+    @property
+    def label(self) -> str:
+        order = "default" if self.indirect_order is None else self.indirect_order
+        spp = "default" if self.indirect_spp is None else self.indirect_spp
+        return (f"{self.ss_geometry}x{self.ss_geometry}/{self.ss_uv}x{self.ss_uv} SS, {self.samples}, beauty "
+                f"{self.beauty_spp} spp, indirect order {order}, {spp} paths/pixel")
+
+
+#: Changed Looks of the delta bench: ``blue`` re-colours the three walls (the demo's blue,
+#: relight_tools.demo.DEMO_LOOKS[1], maps and gloss unchanged: a pure diffuse colour change, the
+#: issue's grey -> blue wall); ``hexagon`` is the demo's first choice (a new tile relief, glossier,
+#: nearly the same colour). ``base`` (the bundle's base look: delta = the beauty exactly) may be
+#: added: it measures how well the beauty agrees with the reference (noise, and any mismatch).
+DELTA_LOOKS = ("blue", "hexagon")
+DEFAULT_DELTA: dict[str, DeltaSetting] = {
+    "bathroom-small-tiny": DeltaSetting(),
+    "curved-tiny": DeltaSetting(),
+    "bathroom-big-tiny": DeltaSetting(samples="32,Window=512"),
+}
+QUICK_DELTA: dict[str, DeltaSetting] = {n: DeltaSetting(1, 2, s.samples, 256, None, 64) for n, s in DEFAULT_DELTA.items()}
+#: Full path-traced reference samples per pixel (two halves): the reference's own noise must sit
+#: below the errors being compared; FLIP of one half against the other is reported with each point.
+DEFAULT_DELTA_REF_SPP = 4096
+
+
+@dataclass
+class DeltaPoint:
+    """One (scene, Look, variant) of the delta bench. ``variant``: ``delta`` (spec 1.0: beauty +
+    D(look) - D(base)) or ``delta+indirect`` (plus Dind, spec/indirect.md). ``bias``: sum(img - ref) /
+    sum(ref) over the interior pixels and the three channels; ``bias_rgb`` per channel;
+    ``bias_changed``: the same over the interior pixels of the surfaces the Look changes."""
+
+    scene: str
+    look: str
+    variant: str
+    setting: str
+    width: int
+    height: int
+    bias: float
+    bias_rgb: list[float]
+    bias_changed: float
+    mean_flip: float
+    psnr_db: float
+    interior_fraction: float
+    reference_spp: int
+    reference_max_depth: int
+    reference_noise_flip: float
+    reference_noise_psnr_db: float
+    #: bias of one reference half against the other: the measurement noise of ``bias``
+    reference_noise_bias: float
+    indirect_terms: int
+    indirect_bytes_per_pixel: float
+    other_bytes_per_pixel: float
+    #: this render's time (the renderer's caches hold the earlier renders' sums: the second variant
+    #: of a Look costs Dind alone)
+    render_ms: float
+
+
+def delta_bias(ref: np.ndarray, img: np.ndarray, mask: np.ndarray) -> tuple[float, list[float]]:
+    """(sum(img - ref) / sum(ref) over ``mask`` and the channels, the same per channel)."""
+    r = np.asarray(ref, np.float64)[mask]
+    t = np.asarray(img, np.float64)[mask]
+    if r.size == 0:
+        raise ValueError("no pixel to measure the bias on")
+    return float((t - r).sum() / r.sum()), [float(v) for v in (t - r).sum(0) / r.sum(0)]
+
+
+def _delta_look(name: str, maps_dir: Path) -> dict | None:
+    """The Look document of a delta-bench look; ``base`` is None: the bundle's base look for the
+    renderer (delta = the beauty exactly) and the scene's own materials for Mitsuba."""
+    from .demo import WALLS
+
+    if name == "base":
+        return None
+    if name == "blue":
+        from .indirect_study import LOOK_COLOR
+
+        return {"relightLook": "1.0", "surfaces": {w: {"baseColor": list(LOOK_COLOR)} for w in WALLS}}
+    return _look(name, WALLS, maps_dir)
+
+
+def _file_bytes(root: Path) -> tuple[int, int]:
+    """(bytes of the indirect folder, bytes of every other file) of a bundle directory."""
+    ind = other = 0
+    for f in root.rglob("*"):
+        if f.is_file():
+            if f.relative_to(root).parts[0] == "indirect":
+                ind += f.stat().st_size
+            else:
+                other += f.stat().st_size
+    return ind, other
+
+
+def run_delta_bench(out_dir: str | os.PathLike, scenes: list[str] | None = None,
+                    settings: dict[str, DeltaSetting] | None = None, looks: tuple[str, ...] = DELTA_LOOKS,
+                    ref_spp: int = DEFAULT_DELTA_REF_SPP, device: str = "cpu", seed: int = 0,
+                    progress: bool = True) -> dict:
+    """The delta bench (module docstring); writes delta.json and one picture per (scene, Look),
+    ``delta_<scene>_<look>.png``, into ``out_dir`` (bundles and references in ``out_dir/delta_work``).
+    Returns the result dict (``points``: :class:`DeltaPoint` dicts)."""
+    from relight import open_bundle
+    from relight.imageio import write_exr_rgb
+    from relight.render import Renderer
+    from relight.render.bench import environment
+
+    from .bake import BakeOptions, bake, parse_samples
+    from .mapgen import write_maps
+    from .reference import ReferenceOptions, render_reference
+    from .scenes import SCENES
+
+    settings = settings or DEFAULT_DELTA
+    scenes = scenes or list(settings)
+    _check_delta_args(scenes, settings, looks, ref_spp)
+    out = Path(out_dir)
+    work = out / "delta_work"
+    maps_dir = (work / "maps").resolve()
+    write_maps(maps_dir, [k for k in looks if k not in ("base", "blue")], size=256, formats=("png",))
+    t_start = time.perf_counter()
+    bar = tqdm(total=len(scenes) * (1 + len(looks)), desc="relight bench-scenes (delta)", unit="step",
+               disable=not progress)
+    points: list[DeltaPoint] = []
+    pictures: list[str] = []
+    for name in scenes:
+        sc, st = SCENES[name], settings[name]
+        bar.set_postfix_str(f"{name}: bake {st.label}")
+        extra = {}
+        if st.indirect_order is not None:
+            extra["indirect_order"] = st.indirect_order
+        if st.indirect_spp is not None:
+            extra["indirect_spp"] = st.indirect_spp
+        res = bake(sc.xml, list(sc.surfaces), work / name / "bundle",
+                   BakeOptions(ss_geometry=st.ss_geometry, ss_uv=st.ss_uv, samples=parse_samples(st.samples),
+                               beauty_spp=st.beauty_spp, seed=seed, progress=False, indirect=True, **extra),
+                   overwrite=True)
+        bar.update()
+        depth = res.max_depth  # the scene's integrator max_depth, which the beauty and the terms used
+        if depth < 1:
+            raise ValueError(f"{sc.xml}: an unbounded max_depth; the reference needs a finite one")
+        b = open_bundle(res.path)
+        man = b.manifest
+        mask = interior_mask(b)
+        sid = b.geometry().surface_id.reshape(man.height, man.ss_geometry, man.width, man.ss_geometry)[:, 0, :, 0]
+        names = {s.name: s.surface_id for s in man.surfaces}
+        ind_bytes, other_bytes = _file_bytes(Path(res.path))
+        n_pix = man.width * man.height
+        r = Renderer(res.path, device)
+        for look_name in looks:
+            look = _delta_look(look_name, maps_dir)
+            changed = [names[k] for k in ((look or {}).get("surfaces") or {})] or list(names.values())
+            cmask = mask & np.isin(sid, changed)
+            bar.set_postfix_str(f"{name}/{look_name}: Mitsuba full path tracing, {ref_spp} spp")
+            halves = [render_reference(sc.xml, look, ReferenceOptions(spp=ref_spp // 2, max_depth=depth, seed=104729 + k,
+                                                                      progress=False),
+                                       surfaces=list(sc.surfaces), look_dir=str(maps_dir)) for k in (0, 1)]
+            ref = (halves[0] + halves[1]) / 2
+            write_exr_rgb(work / name / f"reference_full_{look_name}.exr", ref.astype(np.float32))
+            noise_met, _ = masked_metrics(halves[0], halves[1], mask)
+            noise_bias = delta_bias(halves[0], halves[1], mask)[0]
+            images = []
+            for variant, indirect in (("delta", False), ("delta+indirect", True)):
+                img = r.render(look, "delta", indirect=indirect)
+                ms = r.stats.seconds * 1e3
+                write_exr_rgb(work / name / f"{variant}_{look_name}.exr", img)
+                met, fm = masked_metrics(ref, img, mask)
+                bias, bias_rgb = delta_bias(ref, img, mask)
+                points.append(DeltaPoint(
+                    scene=name, look=look_name, variant=variant, setting=st.label, width=man.width, height=man.height,
+                    bias=bias, bias_rgb=bias_rgb, bias_changed=delta_bias(ref, img, cmask)[0], mean_flip=met["mean_flip"],
+                    psnr_db=met["psnr_db"], interior_fraction=float(mask.mean()), reference_spp=ref_spp,
+                    reference_max_depth=depth, reference_noise_flip=noise_met["mean_flip"],
+                    reference_noise_psnr_db=noise_met["psnr_db"], reference_noise_bias=noise_bias,
+                    indirect_terms=len(man.indirect_terms or []),
+                    indirect_bytes_per_pixel=ind_bytes / n_pix, other_bytes_per_pixel=other_bytes / n_pix,
+                    render_ms=ms))
+                images.append((variant, img, fm))
+            pic = out / f"delta_{name}_{look_name}.png"
+            _delta_picture(pic, name, look_name, ref, mask, images, points[-2:])
+            pictures.append(pic.name)
+            bar.update()
+        del r
+    bar.close()
+    result = {"environment": environment(device),
+              "reference": {"spp": ref_spp, "integrator": "Mitsuba path (the scene's max_depth), relight BSDF, "
+                            "two independent halves"},
+              "seconds": time.perf_counter() - t_start, "points": [asdict(p) for p in points], "pictures": pictures}
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "delta.json", json.dumps(result, indent=2, default=float) + "\n")
+    return result
+
+
+def _check_delta_args(scenes: list[str], settings: dict[str, DeltaSetting], looks: tuple[str, ...], ref_spp: int) -> None:
+    """ValueError naming the first unknown scene or look, or a bad sample count, before any work."""
+    from .scenes import SCENES
+
+    for name in scenes:
+        if name not in SCENES:
+            raise ValueError(f"unknown scene {name!r}: use one of {', '.join(SCENES)}")
+        if name not in settings:
+            raise ValueError(f"no delta setting for scene {name!r}")
+    from .demo import DEMO_LOOKS
+
+    kinds = ["base", "blue"] + [k for _, k, _ in DEMO_LOOKS if k]
+    for lk in looks:
+        if lk not in kinds:
+            raise ValueError(f"unknown delta look {lk!r}: use one of {', '.join(kinds)}")
+    if ref_spp < 2:
+        raise ValueError("ref_spp must be >= 2")
+
+
+def _delta_picture(path: Path, scene: str, look: str, ref: np.ndarray, mask: np.ndarray, images: list,
+                   pts: list[DeltaPoint]) -> None:
+    """Full path tracing | delta | delta + indirect, their signed relative error and FLIP maps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from relight.imageio import to_srgb8
+
+    exposure = -math.log2(max(float(np.percentile(ref[mask], 99)), 1e-12))
+    h, w = mask.shape
+    fig, axes = plt.subplots(3, 3, figsize=(3 * 3.2 * max(w / h, 0.75), 3 * 3.1))
+    axes[0, 0].imshow(to_srgb8(ref, exposure), interpolation="nearest")
+    axes[0, 0].set_title(f"Mitsuba full path tracing\n({pts[0].reference_spp} spp, max_depth {pts[0].reference_max_depth})",
+                         fontsize=7)
+    axes[1, 0].imshow(mask, cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+    axes[1, 0].set_title("interior pixels (measured)", fontsize=7)
+    rel_ref = np.maximum(ref.mean(-1), 1e-6)
+    for col, ((variant, img, fm), p) in enumerate(zip(images, pts), start=1):
+        axes[0, col].imshow(to_srgb8(img, exposure), interpolation="nearest")
+        axes[0, col].set_title(f"{variant}\nbias {p.bias:+.1%} (changed surfaces: {p.bias_changed:+.1%})", fontsize=7)
+        rel = np.where(mask, (img.mean(-1) - ref.mean(-1)) / rel_ref, 0.0)
+        axes[1, col].imshow(rel, cmap="coolwarm", vmin=-0.3, vmax=0.3, interpolation="nearest")
+        axes[1, col].set_title(f"{variant}\n(img - ref) / ref: blue -30 % .. red +30 %", fontsize=7)
+        axes[2, col].imshow(fm, cmap="magma", vmin=0, vmax=1, interpolation="nearest")
+        axes[2, col].set_title(f"{variant}: HDR-FLIP, mean {p.mean_flip:.3f}", fontsize=7)
+    axes[2, 0].axis("off")
+    axes[2, 0].text(0.0, 0.5, f"reference noise (half vs half):\nFLIP {pts[0].reference_noise_flip:.3f}, "
+                    f"PSNR {pts[0].reference_noise_psnr_db:.1f} dB\nindirect terms: {pts[0].indirect_terms}, "
+                    f"{pts[0].indirect_bytes_per_pixel:.1f} B/pixel\n(rest of the bundle "
+                    f"{pts[0].other_bytes_per_pixel:.1f} B/pixel)", fontsize=7, va="center")
+    for ax in np.ravel(axes):
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(f"{scene}, look '{look}': delta mode against full path tracing", fontsize=9)
+    fig.tight_layout()
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+
+
 def _cmd_bench_scenes(a: argparse.Namespace) -> int:
     from relight.files import check_output
     from relight.render.renderer import _resolve_device
 
     check_output(a.output, "-o", kind="dir")
     _resolve_device(a.device)
+    if a.no_delta and a.delta_only:
+        raise ValueError("--no-delta and --delta-only exclude each other")
     table = QUICK_SETTINGS if a.quick else DEFAULT_SETTINGS
     scenes = [s.strip() for s in a.scenes.split(",") if s.strip()] if a.scenes else list(table)
     looks = tuple(s.strip() for s in a.looks.split(",") if s.strip())
+    delta_looks = tuple(s.strip() for s in a.delta_looks.split(",") if s.strip())
     ref_spp = a.ref_spp or (512 if a.quick else None)
+    dtable = QUICK_DELTA if a.quick else DEFAULT_DELTA
+    delta_spp = a.delta_ref_spp or (512 if a.quick else DEFAULT_DELTA_REF_SPP)
+    # every argument is checked before the first (long) bake
+    if not a.delta_only:
+        for name in scenes:
+            if name not in table:
+                raise ValueError(f"unknown scene {name!r}: use one of {', '.join(table)}")
+        for lk in looks:
+            _look(lk, (), Path("."))
+    if not a.no_delta:
+        _check_delta_args(scenes, dtable, delta_looks, delta_spp)
+    delta = None
+    if not a.no_delta:
+        delta = run_delta_bench(a.output, scenes, dtable, delta_looks, delta_spp, a.device, progress=not a.quiet)
+    if a.delta_only:
+        from relight.render.bench import delta_report
+
+        text = delta_report(delta)
+        write_text(Path(a.output, "delta.txt"), text + "\n")
+        print(text)
+        print(f"wrote {Path(a.output) / 'delta.json'}, delta.txt, " + ", ".join(delta["pictures"]))
+        return 0
     result = run_scene_bench(a.output, scenes, table, looks, ref_spp, a.device, a.repeats, progress=not a.quiet,
                              compile={"on": True, "off": False}[a.compile])
+    if delta is not None:  # one file for `relight bench --scenes`: the delta result beside the sweep
+        result["delta"] = delta
+        write_text(Path(a.output) / "scenes.json", json.dumps(result, indent=2, default=float) + "\n")
     from relight.render.bench import scenes_report
 
     text = scenes_report(result)
     write_text(Path(a.output, "scenes.txt"), text + "\n")
     print(text)
-    print(f"wrote {Path(a.output) / 'scenes.json'}, scenes.csv, scenes.txt, scenes.png, " + ", ".join(result["pictures"]))
+    print(f"wrote {Path(a.output) / 'scenes.json'}, scenes.csv, scenes.txt, scenes.png, "
+          + ", ".join(result["pictures"] + (delta["pictures"] if delta else [])))
     return 0
 
 
@@ -387,6 +695,15 @@ def add_bench_scenes_command(sub: argparse._SubParsersAction) -> None:
                    + ", ".join(f"{k} {v}" for k, v in DEFAULT_REF_SPP.items()) + "; quick 512)")
     p.add_argument("--repeats", type=int, default=3, help="timed renders per point")
     p.add_argument("--device", default="cpu", type=device_arg, help="cpu, cuda or cuda:N")
+    p.add_argument("--delta-looks", default=",".join(DELTA_LOOKS),
+                   help="comma-separated changed looks of the delta bench: blue (a diffuse colour change of the walls), "
+                        "base, and/or a demo map kind (default: " + ",".join(DELTA_LOOKS) + ")")
+    p.add_argument("--delta-ref-spp", type=int, default=0,
+                   help=f"full path-traced reference samples per pixel of the delta bench (default "
+                        f"{DEFAULT_DELTA_REF_SPP}; quick 512)")
+    p.add_argument("--no-delta", action="store_true", help="skip the delta bench (delta mode with and without "
+                   "indirect re-shading against full path tracing)")
+    p.add_argument("--delta-only", action="store_true", help="run only the delta bench")
     p.add_argument("--quick", action="store_true", help="two settings per scene (a smoke run)")
     p.add_argument("--compile", choices=("on", "off"), default="on", help="torch.compile the kernels")
     p.add_argument("-o", "--output", default="out/bench", help="output folder")

@@ -11,8 +11,19 @@ Stages (each with a progress bar):
    shading and geometric normals, UVs, dP/du and shape ids from the ``aov`` integrator; then for every
    covered subsample and every sample of every light a Mitsuba ``ray_test``; the bits are packed and
    handed to :class:`relight.visibility.PageBuilder` page by page, so only the mixed pages are kept.
-5. **Beauty**: path tracing (``path`` integrator, box filter) at the final resolution.
-6. **Write** with :func:`relight.write_bundle` and **validate** with :func:`relight.validate`.
+5. **Beauty**: path tracing (``path`` integrator, box filter) at the final resolution, with the
+   scene's own integrator ``max_depth`` and ``rr_depth`` unless ``max_depth`` is given.
+6. **Indirect terms** (``composite:indirect``, spec/indirect.md; with a beauty, on by default): the
+   indirect irradiance at every covered geometry subsample split by the re-shadable surfaces the
+   light bounced off (:mod:`relight_tools.indirect`), band by band, averaged per pixel.
+7. **Write** with :func:`relight.write_bundle` and **validate** with :func:`relight.validate`.
+
+*Why indirect is on by default with a beauty:* delta mode keeps the beauty's indirect light with the
+base look's colours; for a diffuse colour change of the walls that is far off the path-traced truth
+in a closed room (curved-tiny, walls grey -> blue: +151 % on the walls), and the default terms take
+most of it away (+10 %; measured by :mod:`relight_tools.indirect_study`, spec/indirect.md §5). They
+cost about as much bake time as a beauty of the same samples per pixel and about as many bytes as
+the UV G-buffer; ``--no-indirect`` leaves them out (the bundle is then exactly a 1.1 delta bundle).
 
 Self-shadowing offset: a shadow ray starts at the subsample's world position moved along the
 camera-facing *geometric* normal by :func:`shadow_offset` = ``SHADOW_OFFSET_REL * (1 + max|p|)``
@@ -37,6 +48,10 @@ from relight.model import BundleData, GeometryBuffer, Material, Surface, UVBuffe
 from relight.visibility import PageBuilder, pack_bits
 
 from .bsdf import PARALLEL_LIMIT, fallback_tangent
+from .indirect import (
+    DEFAULT_FOLD, DEFAULT_ORDER, DEFAULT_SPP, FOLDS, IndirectTracer, bake_indirect, bounce_cap, bundle_scheme,
+    scene_depths,
+)
 from .render import AovRenderer, RAYS_PER_LAUNCH, ray_test_pairs, render_image
 from .sampling import light_samples
 from .scene import SceneError, SceneInfo, load_scene
@@ -52,6 +67,7 @@ __all__ = [
     "SHADOW_OFFSET_REL",
     "GEOMETRY_AOVS",
     "covered_geometry",
+    "band_frame",
 ]
 
 #: Relative shadow-ray offset (see the module docstring for the derivation).
@@ -84,7 +100,20 @@ class BakeOptions:
     precision: dict[str, str] = field(default_factory=lambda: {"position": "float", "normal": "half",
                                                                "tangent": "half", "uv": "float"})
     beauty_spp: int = 256
-    max_depth: int = 8
+    #: Path length of the beauty and the indirect terms, Mitsuba's meaning (-1 unbounded); None: the
+    #: scene's own integrator's max_depth (and its rr_depth).
+    max_depth: int | None = None
+    #: Indirect terms (composite:indirect); None: on when a beauty is baked.
+    indirect: bool | None = None
+    #: Hemisphere paths per pixel of the indirect terms, and their order (largest total degree).
+    indirect_spp: int = DEFAULT_SPP
+    indirect_order: int = DEFAULT_ORDER
+    #: How paths with more re-shadable bounces than the order are folded (relight_tools.indirect.FOLDS).
+    indirect_fold: str = DEFAULT_FOLD
+    #: Largest total degree of a term with the fold "last"; None: the most bounces a path of the
+    #: depth makes (max_depth - 2). 3 stores 13 instead of 25 terms for 4 surfaces at order 1 for
+    #: about half a point of bias more (spec/indirect.md §5).
+    indirect_cap: int | None = None
     seed: int = 0
     progress: bool = True
     validate: bool = True
@@ -97,6 +126,10 @@ class BakeResult:
     mixed_pages: dict[str, int]
     rays: int
     warnings: list[str]
+    #: The path length used (the scene's unless BakeOptions.max_depth was given; -1 unbounded).
+    max_depth: int = 0
+    #: Number of indirect terms stored (0: no composite:indirect).
+    indirect_terms: int = 0
 
 
 def parse_samples(text: str) -> dict[str, int]:
@@ -139,8 +172,17 @@ def _check_options(o: BakeOptions) -> None:
             raise ValueError(f"{name} must be an integer in {lo}..{hi}, got {v!r}")
     if max(o.ss_geometry, o.ss_uv) % min(o.ss_geometry, o.ss_uv):
         raise ValueError(f"the smaller of ss_geometry={o.ss_geometry} and ss_uv={o.ss_uv} must divide the larger")
-    if o.beauty_spp < 0 or o.max_depth < 1:
-        raise ValueError("beauty_spp must be >= 0 and max_depth >= 1")
+    if o.beauty_spp < 0 or (o.max_depth is not None and o.max_depth != -1 and o.max_depth < 1):
+        raise ValueError("beauty_spp must be >= 0 and max_depth -1 (unbounded) or >= 1")
+    if o.indirect and o.beauty_spp == 0:
+        raise ValueError("indirect terms need a beauty (composite:indirect requires composite:delta): "
+                         "give beauty_spp > 0 or turn indirect off")
+    if o.indirect_spp < 1 or o.indirect_order < 0:
+        raise ValueError("indirect_spp must be >= 1 and indirect_order >= 0")
+    if o.indirect_cap is not None and o.indirect_cap < o.indirect_order:
+        raise ValueError(f"indirect_cap {o.indirect_cap} must be >= indirect_order {o.indirect_order}")
+    if o.indirect_fold not in FOLDS:
+        raise ValueError(f"indirect_fold {o.indirect_fold!r}: use one of {', '.join(FOLDS)}")
 
 
 def covered_geometry(sid_g: np.ndarray, sid_u: np.ndarray, rows: tuple[int, int], sg: int, su: int) -> np.ndarray:
@@ -233,17 +275,7 @@ def bake(scene_path: str | os.PathLike, surfaces: list[str], out: str | os.PathL
     for py0 in range(0, pages[1], band_pages):
         r0, r1 = py0 * P, min(hg, (py0 + band_pages) * P)
         a = rend.rows(r0, r1)
-        p_w = a["p"].astype(np.float64)
-        sid = _surface_ids(a["s"][..., 0], by_reg)
-        wo = c - p_w
-        wo /= np.maximum(np.linalg.norm(wo, axis=-1, keepdims=True), 1e-300)
-        n_sh = a["n"].astype(np.float64)
-        ln = np.linalg.norm(n_sh, axis=-1, keepdims=True)
-        n_sh = n_sh / np.where(ln > 0, ln, 1.0)  # renormalised in float64 before rounding to storage
-        flip = (n_sh * wo).sum(-1) < 0
-        N = np.where(flip[..., None], -n_sh, n_sh)
-        ng = a["g"].astype(np.float64)
-        ng = np.where(((ng * wo).sum(-1) < 0)[..., None], -ng, ng)
+        p_w, N, ng, sid = band_frame(a, c, by_reg)
         T = _tangents(a["t"].astype(np.float64), N)
         if su == sg:
             sid_u[r0:r1] = sid
@@ -262,12 +294,32 @@ def bake(scene_path: str | os.PathLike, surfaces: list[str], out: str | os.PathL
 
     # --- beauty
     t = time.perf_counter()
+    max_depth, rr_depth = scene_depths(info)
+    if o.max_depth is not None:
+        max_depth = o.max_depth
     beauty = None
     if o.beauty_spp > 0:
-        integ = mi.load_dict({"type": "path", "max_depth": int(o.max_depth)})
+        integ = mi.load_dict({"type": "path", "max_depth": int(max_depth), "rr_depth": int(rr_depth)})
         beauty = render_image(mi, info.scene, info.camera, integ, o.beauty_spp, o.seed, o.progress,
                               "beauty").astype(np.float32)
     times["beauty"] = time.perf_counter() - t
+
+    # --- indirect terms (spec/indirect.md), band by band of whole pixel rows
+    indirect = None
+    if o.beauty_spp > 0 and o.indirect is not False:
+        t = time.perf_counter()
+        ids = sorted(s.surface_id for s in info.surfaces)
+        cap = max(o.indirect_order, bounce_cap(max_depth) if o.indirect_cap is None else o.indirect_cap)
+        tracer = IndirectTracer(mi, info, bundle_scheme(ids, o.indirect_order, o.indirect_fold, cap), max_depth,
+                                rr_depth)
+        rend = AovRenderer(mi, info.scene, info.camera, sg, "p:position,n:sh_normal,g:geo_normal,s:shape_index")
+
+        def band(r0: int, r1: int):
+            p_w, n_sh, n_g, sid = band_frame(rend.rows(r0, r1), c, by_reg)
+            return p_w, n_sh, n_g, sid, shadow_offset(p_w)
+
+        indirect = bake_indirect(band, (W, H), sg, tracer, o.indirect_spp, o.seed, o.progress)
+        times["indirect"] = time.perf_counter() - t
 
     # --- surfaces, maps, base look
     t = time.perf_counter()
@@ -279,12 +331,15 @@ def bake(scene_path: str | os.PathLike, surfaces: list[str], out: str | os.PathL
         m = s.material
         nm = _bundle_map(m.normal_map, maps, map_names)
         hm = _bundle_map(m.height_map, maps, map_names)
-        srfs.append(Surface(s.name, s.surface_id, Material(tuple(m.base_color), m.reflectivity, m.r0, m.shininess),
+        srfs.append(Surface(s.name, s.surface_id, Material(tuple(m.base_color), m.reflectivity, m.r0, m.shininess,
+                                                           m.energy_compensation),
                             normal_map=nm, height_map=hm, height_scale=m.height_scale))
         entry: dict = {"baseColor": [float(v) for v in m.base_color], "reflectivity": float(m.reflectivity),
                        "r0": float(m.r0), "shininess": float(m.shininess), "normalMap": nm, "heightMap": hm}
         if hm:
             entry["heightScale"] = float(m.height_scale)
+        if m.energy_compensation:
+            entry["energyCompensation"] = True
         if m.uv_scale != (1.0, 1.0) or m.uv_rotation_deg != 0.0 or m.uv_offset != (0.0, 0.0):
             entry["uvTransform"] = {"scale": list(m.uv_scale), "rotationDeg": m.uv_rotation_deg,
                                     "offset": list(m.uv_offset)}
@@ -297,7 +352,7 @@ def bake(scene_path: str | os.PathLike, surfaces: list[str], out: str | os.PathL
         camera=cam, lights=lights, surfaces=srfs, resolution=(W, H), ss_geometry=sg, ss_uv=su, page_size=P,
         geometry=GeometryBuffer(Pbuf, Nbuf, Tbuf, sid_g), uv=UVBuffer(uv_buf, sid_u),
         visibility=[b.finish() for b in builders], precision=dict(o.precision), beauty=beauty, base_look=base,
-        maps=maps, meters_per_unit=1.0, up_axis="Y",
+        maps=maps, meters_per_unit=1.0, up_axis="Y", indirect=indirect,
     )
     from relight.writer import write_bundle
 
@@ -315,7 +370,8 @@ def bake(scene_path: str | os.PathLike, surfaces: list[str], out: str | os.PathL
         times["validate"] = time.perf_counter() - t
     times["total"] = time.perf_counter() - t0
     mixed = {l.name: int(v.pool.shape[0]) for l, v in zip(lights, data.visibility)}
-    return BakeResult(Path(path), times, mixed, rays, warnings)
+    return BakeResult(Path(path), times, mixed, rays, warnings, max_depth,
+                      len(indirect.terms) if indirect is not None else 0)
 
 
 def _read_base_look(path: str | os.PathLike | None) -> tuple[dict | None, str | None]:
@@ -329,6 +385,23 @@ def _read_base_look(path: str | os.PathLike | None) -> tuple[dict | None, str | 
         raise ValueError(f"{p}: a base look for a bake may not set light multipliers (the beauty is rendered with "
                          "the scene's radiance); scale the emitters in the scene instead")
     return dict(doc.get("surfaces") or {}), os.path.dirname(p)
+
+
+def band_frame(a: dict[str, np.ndarray], c: np.ndarray, by_reg: dict[int, int]):
+    """From one band of the ``aov`` pass: world points float64 [h, w, 3], the camera-facing unit shading
+    normal N and geometric normal (float64 [h, w, 3]) and the surface ids uint32 [h, w]."""
+    p_w = a["p"].astype(np.float64)
+    sid = _surface_ids(a["s"][..., 0], by_reg)
+    wo = c - p_w
+    wo /= np.maximum(np.linalg.norm(wo, axis=-1, keepdims=True), 1e-300)
+    n_sh = a["n"].astype(np.float64)
+    ln = np.linalg.norm(n_sh, axis=-1, keepdims=True)
+    n_sh = n_sh / np.where(ln > 0, ln, 1.0)  # renormalised in float64 before rounding to storage
+    flip = (n_sh * wo).sum(-1) < 0
+    N = np.where(flip[..., None], -n_sh, n_sh)
+    ng = a["g"].astype(np.float64)
+    ng = np.where(((ng * wo).sum(-1) < 0)[..., None], -ng, ng)
+    return p_w, N, ng, sid
 
 
 def _surface_ids(shape_index: np.ndarray, by_reg: dict[int, int]) -> np.ndarray:

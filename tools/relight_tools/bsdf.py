@@ -28,8 +28,12 @@ to 1 over the sphere; ``sample`` returns weight = eval / pdf.
 
 Parameters (XML or ``mi.load_dict``): ``base_color`` (rgb), ``reflectivity``, ``r0``, ``shininess``
 (float), optional ``normal_map`` or ``height_map`` (file name, resolved by Mitsuba's file resolver,
-i.e. relative to the scene file) with ``height_scale`` (float, 1), and the UV transform
-``uv_scale_u``, ``uv_scale_v`` (1), ``uv_rotation_deg`` (0), ``uv_offset_u``, ``uv_offset_v`` (0).
+i.e. relative to the scene file) with ``height_scale`` (float, 1), the UV transform
+``uv_scale_u``, ``uv_scale_v`` (1), ``uv_rotation_deg`` (0), ``uv_offset_u``, ``uv_offset_v`` (0),
+and ``energy_compensation`` (bool, false): the diffuse weight 1 - E_spec(n.w_o) of shading.md §10.2
+instead of 1 - F, with E_spec looked up in relight.energy's table exactly as the SDK's runtimes do
+(at the plugin's fixed s and R0 the bilinear lookup is a linear interpolation in the table's mu
+coordinate of one row, precomputed here).
 """
 
 from __future__ import annotations
@@ -75,6 +79,7 @@ class RelightMaterial:
     uv_scale: tuple[float, float] = (1.0, 1.0)
     uv_rotation_deg: float = 0.0
     uv_offset: tuple[float, float] = (0.0, 0.0)
+    energy_compensation: bool = False
 
     def to_dict(self, mi: ModuleType) -> dict:
         """The ``mi.load_dict`` description of this material as a ``relight`` BSDF."""
@@ -90,6 +95,7 @@ class RelightMaterial:
             "uv_rotation_deg": float(self.uv_rotation_deg),
             "uv_offset_u": float(self.uv_offset[0]),
             "uv_offset_v": float(self.uv_offset[1]),
+            "energy_compensation": bool(self.energy_compensation),
         }
         if self.normal_map:
             d["normal_map"] = str(self.normal_map)
@@ -131,6 +137,22 @@ def register(mi: ModuleType) -> None:
     _REGISTERED.add(mi.variant())
 
 
+def _albedo_row(s: float, r0: float):
+    """(row, nMu, kappa, w, alpha): E_spec over the mu nodes of relight.energy's table, already
+    interpolated in alpha at shininess ``s`` (float64, then float32 as the plugin evaluates), with the
+    grid parameters the mu coordinate needs."""
+    from relight.energy import grid_coordinates, load_albedo_table
+
+    t = load_albedo_table()
+    na, nm = t.shape
+    xa, _ = grid_coordinates(t, s, 1.0)
+    i0 = min(max(int(math.floor(float(xa))), 0), na - 2)
+    fa = float(xa) - i0
+    e = (1.0 - fa) * t.e[i0] + fa * t.e[i0 + 1]  # [nMu, 2]
+    row = r0 * e[:, 0] + (1.0 - r0) * e[:, 1]
+    return np.asarray(row, np.float32), nm, t.kappa, t.w, math.sqrt(2.0 / (max(s, 0.0) + 2.0))
+
+
 def _make_class(mi: ModuleType) -> type:
     import drjit as dr
 
@@ -157,6 +179,7 @@ def _make_class(mi: ModuleType) -> type:
             # reduced exactly mod 360 before the conversion, as shading.md §4 says (a huge angle stays exact)
             self.uv_rot = math.radians(math.fmod(float(get("uv_rotation_deg", 0.0)), 360.0))
             self.uv_offset = (float(get("uv_offset_u", 0.0)), float(get("uv_offset_v", 0.0)))
+            self.energy_compensation = bool(get("energy_compensation", False))
             for name, v, lo, hi in (("reflectivity", self.r, 0.0, 1.0), ("r0", self.r0, 0.0, 1.0),
                                     ("shininess", self.s, 0.0, math.inf)):
                 if not (lo <= v <= hi):
@@ -182,6 +205,10 @@ def _make_class(mi: ModuleType) -> type:
                     wrap_mode=dr.WrapMode.Repeat,
                 )
             self.p_spec = SPECULAR_SAMPLING_FRACTION * self.r
+            self.albedo_row = None
+            if self.energy_compensation:
+                row, *grid = _albedo_row(self.s, self.r0)
+                self.albedo_row = (mi.Float(row), *grid)
             both = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
             self.m_components = [mi.BSDFFlags.DiffuseReflection | both, mi.BSDFFlags.GlossyReflection | both]
             self.m_flags = self.m_components[0] | self.m_components[1]
@@ -237,10 +264,26 @@ def _make_class(mi: ModuleType) -> type:
             D = (self.s + 2.0) / (2.0 * math.pi) * pow_guarded(nh, self.s)
             g = dr.minimum(dr.minimum(1.0 / (4.0 * nwo), nh / (2.0 * woh)), nh * cos_i / (2.0 * woh * nwo))
             spec_cos = dr.select(nwo > 0, F * D * g, 0.0)
-            diff = cos_i / math.pi * (self.r * (1.0 - F) + (1.0 - self.r))
+            # §10.2: the compensated diffuse weight 1 - E_spec(n.w_o) replaces 1 - F
+            F_diff = F if self.albedo_row is None else self.e_spec(nwo)
+            diff = cos_i / math.pi * (self.r * (1.0 - F_diff) + (1.0 - self.r))
             rho = mi.Color3f(*self.rho)
             val = self.r * spec_cos + diff * rho
             return dr.select(valid, val, 0.0)
+
+        def e_spec(self, nwo):
+            """E_spec(s, n.w_o) (relight.energy's bilinear lookup at this material's s and R0); 0 for
+            n.w_o <= 0."""
+            row, nm, kappa, w, alpha = self.albedo_row
+            mu = dr.clip(nwo, 0.0, 1.0)
+            ka = kappa * alpha
+            y = w * mu * (1.0 + ka) / (mu + ka) + (1.0 - w) * mu
+            xm = dr.clip(y, 0.0, 1.0) * (nm - 1)
+            j0 = dr.clip(dr.floor(xm), 0, nm - 2)
+            f = xm - j0
+            j = mi.UInt32(j0)
+            e = (1.0 - f) * dr.gather(mi.Float, row, j) + f * dr.gather(mi.Float, row, j + 1)
+            return dr.select(nwo > 0, e, 0.0)
 
         def pdf_dir(self, n, w_o, w_i):
             """Mixture density of :meth:`sample` for direction w_i (solid angle, local frame)."""

@@ -1,4 +1,5 @@
-"""``relight`` subcommands of the converters: bake, import-aovs, maps, reference, compare, bench-scenes.
+"""``relight`` subcommands of the converters: bake, import-aovs, maps, reference, compare, bench-scenes,
+bench-estimators.
 
 :func:`add_commands` is called by ``relight.cli``; every command raises ValueError (SceneError is
 one) for bad input, which ``relight`` prints and turns into exit status 1.
@@ -29,12 +30,14 @@ def _cmd_bake(a: argparse.Namespace) -> int:
     check_output(a.output, "-o", kind="dir")
     o = BakeOptions(samples=parse_samples(a.samples), ss_geometry=a.ss_geometry, ss_uv=a.ss_uv,
                     page_size=a.page_size, precision=parse_precision(a.precision), beauty_spp=a.beauty_spp,
-                    max_depth=a.max_depth, seed=a.seed, progress=not a.quiet, validate=not a.no_validate)
+                    max_depth=a.max_depth, indirect=a.indirect, indirect_spp=a.indirect_spp,
+                    indirect_order=a.indirect_order, indirect_fold=a.indirect_fold, indirect_cap=a.indirect_cap, seed=a.seed, progress=not a.quiet, validate=not a.no_validate)
     r = bake(a.scene, _split_ids(a.surfaces), a.output, o, base_look=a.base_look, overwrite=a.force)
     print(f"wrote {r.path}")
     t = r.timings
     print("  " + ", ".join(f"{k} {v:.2f} s" for k, v in t.items()))
     print(f"  {r.rays:,} shadow rays; mixed pages per light: " + ", ".join(f"{k} {v}" for k, v in r.mixed_pages.items()))
+    print(f"  max_depth {r.max_depth}; " + (f"{r.indirect_terms} indirect terms" if r.indirect_terms else "no indirect terms"))
     for w in r.warnings:
         print(f"  {w}")
     return 0
@@ -93,8 +96,16 @@ def _cmd_import_aovs(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_ltc_fit(a: argparse.Namespace) -> int:
+    from .ltc_fit import run_args
+
+    return run_args(a)
+
+
 def add_commands(sub: argparse._SubParsersAction) -> None:
-    """Add bake, import-aovs, maps, reference, compare and bench-scenes to ``relight``'s subparsers."""
+    from .indirect import DEFAULT_FOLD, DEFAULT_ORDER, DEFAULT_SPP, FOLDS
+
+    """Add bake, import-aovs, maps, reference, compare, bench-scenes and bench-estimators to ``relight``'s subparsers."""
     b = sub.add_parser("bake", help="bake a Mitsuba 3 scene into a bundle (G-buffers, visibility, beauty)",
                        formatter_class=_HELP_FORMAT,
                        description="Bake a Mitsuba 3 XML scene: area lights on disk/rectangle shapes become the "
@@ -110,7 +121,20 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--precision", default="half",
                    help="'float', 'half' (normal and tangent half), or e.g. position=float,normal=half,tangent=float")
     b.add_argument("--beauty-spp", type=int, default=256, help="path-traced beauty samples per pixel (0: no beauty)")
-    b.add_argument("--max-depth", type=int, default=8, help="path length of the beauty")
+    b.add_argument("--max-depth", type=int, default=None,
+                   help="path length of the beauty and the indirect terms, Mitsuba's meaning (-1 unbounded); "
+                   "default: the scene's integrator max_depth")
+    b.add_argument("--indirect", action=argparse.BooleanOptionalAction, default=None,
+                   help="store the indirect irradiance terms (composite:indirect, spec/indirect.md) so that delta "
+                   "mode re-shades indirect light; default: on when a beauty is baked")
+    b.add_argument("--indirect-spp", type=int, default=DEFAULT_SPP, help="indirect paths per pixel")
+    b.add_argument("--indirect-order", type=int, default=DEFAULT_ORDER,
+                   help="bounces counted exactly in the indirect terms (0: re-shade the same incident light)")
+    b.add_argument("--indirect-fold", default=DEFAULT_FOLD, choices=FOLDS,
+                   help="paths with more bounces: 'last' adds them to the exponent of the order-th bounce's surface, "
+                   "'truncate' stops counting (spec/indirect.md §3)")
+    b.add_argument("--indirect-cap", type=int, default=None,
+                   help="largest total degree of a term with --indirect-fold last; default: max_depth - 2")
     b.add_argument("--seed", type=int, default=0, help="seed of the light samples and the beauty")
     b.add_argument("--base-look", default=None,
                    help="Look JSON overriding the surfaces' default materials (maps relative to the file)")
@@ -169,9 +193,21 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     i.add_argument("--quiet", action="store_true")
     i.set_defaults(fn=_cmd_import_aovs)
 
+    lf = sub.add_parser("ltc-fit", help="fit the LTC table of relight/ltc.py (writes ltc_relight_1.json and .f32)",
+                        formatter_class=_HELP_FORMAT)
+    from .ltc_fit import add_arguments as _ltc_arguments
+
+    _ltc_arguments(lf)
+    lf.set_defaults(fn=_cmd_ltc_fit)
+
     from .accuracy import add_bench_scenes_command
+    from .estimator_bench import add_bench_estimators_command
 
     add_bench_scenes_command(sub)
+    from .indirect_study import add_indirect_study_command
+
+    add_indirect_study_command(sub)
+    add_bench_estimators_command(sub)
 
 
 if __name__ == "__main__":  # pragma: no cover

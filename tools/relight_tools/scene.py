@@ -275,7 +275,7 @@ def _material_of(mi: ModuleType, shape: Any, where: str, path: str) -> RelightMa
             normal_map=b.map_path if b.texture is not None and not b.map_is_height else None,
             height_map=b.map_path if b.texture is not None and b.map_is_height else None,
             height_scale=b.height_scale, uv_scale=b.uv_scale, uv_rotation_deg=math.degrees(b.uv_rot),
-            uv_offset=b.uv_offset,
+            uv_offset=b.uv_offset, energy_compensation=bool(getattr(b, "energy_compensation", False)),
         )
     if b.class_name() == "SmoothDiffuse":
         params = mi.traverse(b)
@@ -444,6 +444,7 @@ def _effective_material(base: RelightMaterial | None, over: dict | None, where: 
         uv_scale=tuple(uvt.get("scale", (1.0, 1.0))) if uvt is not None else base.uv_scale,  # type: ignore[arg-type]
         uv_rotation_deg=float(uvt.get("rotationDeg", 0.0)) if uvt is not None else base.uv_rotation_deg,
         uv_offset=tuple(uvt.get("offset", (0.0, 0.0))) if uvt is not None else base.uv_offset,  # type: ignore[arg-type]
+        energy_compensation=bool(over.get("energyCompensation", base.energy_compensation)),
     )
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from relight.files import atomic_output, check_output, write_text
 
-__all__ = ["run_onnx_bench", "add_commands"]
+__all__ = ["run_onnx_bench", "run_estimator_bench", "ESTIMATOR_VARIANTS", "add_commands"]
 
 
 def _median_ms(fn, repeats: int) -> tuple[float, np.ndarray]:
@@ -106,6 +106,89 @@ def run_onnx_bench(out: Path, quick: bool = False, repeats: int = 3) -> dict:
     return result
 
 
+#: (label, OnnxRenderer options) of ``relight bench-onnx --estimators``: the Monte Carlo estimator at
+#: full rate (the spec 1.0 image), at shading rate 1, and prefiltered at rate 1; the analytic
+#: estimator at full rate, with prefiltering, and with prefiltering at shading rates 2 and 1.
+ESTIMATOR_VARIANTS = [
+    ("mc, rate S", dict()),
+    ("mc, rate 1", dict(shading_rate=1)),
+    ("mc + prefilter, rate 1", dict(prefilter=True, shading_rate=1)),
+    ("analytic, rate S", dict(estimator="analytic")),
+    ("analytic + prefilter, rate S", dict(estimator="analytic", prefilter=True)),
+    ("analytic + prefilter, rate 2", dict(estimator="analytic", prefilter=True, shading_rate=2)),
+    ("analytic + prefilter, rate 1", dict(estimator="analytic", prefilter=True, shading_rate=1)),
+]
+
+
+def run_estimator_bench(bundle: Path, out: Path, look: str | None = None, mode: str = "direct", threads: int = 1,
+                        repeats: int = 3) -> dict:
+    """ONNX analytic against ONNX Monte Carlo on one bundle, same run, same session options
+    (``threads`` intra-op threads): the median time of a full render (D(base) recomputed each time
+    in delta mode) per variant of :data:`ESTIMATOR_VARIANTS` whose shading rate divides the
+    bundle's S and is not S itself (that is the full-rate variant), and each
+    image's difference to the Monte Carlo full-rate one (not an error: neither is ground truth;
+    error against Mitsuba is ``relight bench-estimators``'s). Writes estimators.json and .png."""
+    from .runtime import OnnxRenderer
+
+    from ..reader import open_bundle
+
+    out.mkdir(parents=True, exist_ok=True)
+    m = open_bundle(bundle).manifest
+    S = max(m.ss_geometry, m.ss_uv)
+    rows, ref = [], None
+    for label, opts in ESTIMATOR_VARIANTS:
+        k = opts.get("shading_rate")
+        if k is not None and (S % k or k == S):
+            continue
+        r = OnnxRenderer(bundle, threads=threads, **opts)
+
+        def render() -> np.ndarray:
+            r.clear_cache()
+            return r.render(look, mode)
+
+        ms, img = _median_ms(render, repeats)
+        if ref is None:
+            ref = img
+        d = np.abs(np.asarray(img, np.float64) - ref)
+        peak = float(np.abs(ref).max())
+        st = r._analytic.stats if r._analytic is not None else {}
+        rows.append({"variant": label, **opts, "ms": ms, "threads": r.threads,
+                     "max_abs_diff_to_mc_of_peak": float(d.max()) / peak, "mean_abs_diff_to_mc_of_peak": float(d.mean()) / peak,
+                     "representatives": int(len(r.work)), **st})
+        print(f"{label:<32} {ms:9.1f} ms   ({r.threads} threads, {len(r.work)} shaded subsamples)   "
+              f"|diff to mc, rate S| max {rows[-1]['max_abs_diff_to_mc_of_peak']:.2e}, "
+              f"mean {rows[-1]['mean_abs_diff_to_mc_of_peak']:.2e} of the peak")
+    base = rows[0]["ms"]
+    for row in rows:
+        row["speedup_vs_mc"] = base / row["ms"]
+    result = {"machine": {"cpu": _cpu(), "python": platform.python_version()}, "bundle": str(bundle),
+              "size": [m.width, m.height], "ss": [m.ss_geometry, m.ss_uv],
+              "samples": [l.num_samples for l in m.lights], "look": look, "mode": mode, "repeats": repeats, "rows": rows}
+    write_text(out / "estimators.json", json.dumps(result, indent=2) + "\n")
+    _plot_estimators(out / "estimators.png", rows, f"{Path(bundle).name} {m.width}x{m.height}, {threads} thread(s)")
+    print(f"wrote {out}/estimators.{{json,png}}")
+    return result
+
+
+def _plot_estimators(path: Path, rows: list[dict], title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    y = np.arange(len(rows))
+    ax.barh(y, [r["ms"] for r in rows])
+    ax.set_yticks(y, [r["variant"] for r in rows], fontsize=8)
+    ax.set_xscale("log")
+    ax.set_xlabel("ms per render (median), log scale")
+    ax.set_title("relight ONNX runtime: analytic vs Monte Carlo graph, same run\n" + title, fontsize=9)
+    fig.tight_layout()
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+
+
 def _cpu() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -141,4 +224,19 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     b.add_argument("-o", "--output", default="out/bench-onnx", help="output folder")
     b.add_argument("--quick", action="store_true", help="one small scene (seconds)")
     b.add_argument("--repeats", type=int, default=3, help="timed renders per point after one warm-up")
-    b.set_defaults(fn=lambda a: (run_onnx_bench(check_output(a.output, "-o", kind="dir"), a.quick, a.repeats), 0)[1])
+    b.add_argument("--estimators", metavar="BUNDLE", default=None,
+                   help="instead: time the analytic graph against the Monte Carlo graph on BUNDLE (estimators.json, .png)")
+    b.add_argument("--look", default=None, help="with --estimators: the Look to render (default: the base look)")
+    b.add_argument("--mode", choices=("direct", "delta"), default="direct",
+                   help="with --estimators (default direct: one D(look) per render)")
+    b.add_argument("--threads", type=int, default=1, help="with --estimators: intra-op threads of every session (default 1)")
+
+    def run(a: argparse.Namespace) -> int:
+        out = check_output(a.output, "-o", kind="dir")
+        if a.estimators:
+            run_estimator_bench(Path(a.estimators), out, a.look, a.mode, a.threads, a.repeats)
+        else:
+            run_onnx_bench(out, a.quick, a.repeats)
+        return 0
+
+    b.set_defaults(fn=run)

@@ -18,16 +18,17 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
+from ..energy import load_albedo_table
 from ..format import SPEC_VERSION
 
-__all__ = ["build_graph", "INPUTS", "OUTPUTS", "OPSET", "GRAPH_FEATURES", "DIST_EPSILON"]
+__all__ = ["build_graph", "INPUTS", "OUTPUTS", "OPSET", "GRAPH_FEATURES", "DIST_EPSILON", "albedo_inputs"]
 
 OPSET = 18
 #: §15 item 3: a sample closer than this fraction of max(|x|, |y|) contributes 0.
 DIST_EPSILON = 1e-12
 #: Features a bundle may use and still be shaded by this graph (the host handles composite modes).
 GRAPH_FEATURES = ("light:disk", "light:rect", "visibility:paged", "composite:delta", "precision:half",
-                  "gbuffer:splitSS", "maps:normal", "maps:height")
+                  "gbuffer:splitSS", "maps:normal", "maps:height", "composite:indirect", "material:energyCompensation")
 
 F32, I64 = TensorProto.FLOAT, TensorProto.INT64
 
@@ -47,6 +48,9 @@ INPUTS: list[tuple[str, int, list[str | int], str]] = [
     ("mat_uv", F32, ["M", 6], "UV transform: scale_u, scale_v, cos(theta), sin(theta), offset_u, offset_v"),
     ("mat_map", I64, ["M", 3], "map texels: first texel offset in `texels`, width W_t, height H_t"),
     ("texels", F32, ["X", 3], "decoded unit tangent-space normals of all maps, row-major per map"),
+    ("mat_energy", F32, ["M"], "1: energy compensation (diffuse weight 1 - E_spec(n.wo), shading.md §10.2); 0: the 1.0 model"),
+    ("albedo_table", F32, ["A", 2], "E1, E5 of relight.energy's table, node (i, j) at row i * nMu + j (A = nAlpha nMu)"),
+    ("albedo_grid", F32, [5], "the table's grid: nAlpha, nMu, ln(alphaMin), kappa, w (relight.energy)"),
 ]
 OUTPUTS: list[tuple[str, int, list[str | int], str]] = [
     ("L_o", F32, ["S", 3], "direct radiance of each subsample (spec/shading.md §11)"),
@@ -163,6 +167,44 @@ def _bilinear_normal(b: _B, uv: str, mat_uv: str, mat_map: str, has_map: str, te
     return b.op("Concat", mxp, myp, mz, axis=-1), use
 
 
+def albedo_inputs() -> dict[str, np.ndarray]:
+    """The feeds ``albedo_table`` (float32 [nAlpha nMu, 2]) and ``albedo_grid`` (float32 [5]) from
+    relight.energy's packaged table: the same for every bundle and look."""
+    t = load_albedo_table()
+    na, nm = t.shape
+    grid = np.array([na, nm, math.log(t.alpha_min), t.kappa, t.w], np.float32)
+    return {"albedo_table": t.e.reshape(na * nm, 2).astype(np.float32), "albedo_grid": grid}
+
+
+def _specular_albedo(b: _B, shin: str, r0: str, n_wo: str, grid: str, table: str) -> str:
+    """§10.2: E_spec = R0 E1 + (1 - R0) E5 [S,1] by relight.energy's bilinear lookup at (s, n.w_o);
+    0 where n.w_o <= 0. ``shin``, ``r0``: [S,1]; ``n_wo``: [S,1]."""
+    zero, one = b.const(0.0), b.const(1.0)
+    na, nm = b.slice_last(grid, 0, 1), b.slice_last(grid, 1, 2)  # [1] each
+    ln_amin, kappa, w = b.slice_last(grid, 2, 3), b.slice_last(grid, 3, 4), b.slice_last(grid, 4, 5)
+    alpha = b.op("Sqrt", b.div(b.const(2.0), b.add(b.max2(shin, zero), b.const(2.0))))
+    xa = b.mul(b.op("Clip", b.sub(one, b.div(b.op("Log", alpha), ln_amin)), zero, one), b.sub(na, one))
+    mu = b.op("Clip", n_wo, zero, one)
+    ka = b.mul(kappa, alpha)
+    y = b.add(b.div(b.mul(b.mul(w, mu), b.add(one, ka)), b.add(mu, ka)), b.mul(b.sub(one, w), mu))
+    xm = b.mul(b.op("Clip", y, zero, one), b.sub(nm, one))
+    two = b.const(2.0)
+    i0 = b.min2(b.max2(b.op("Floor", xa), zero), b.sub(na, two))
+    j0 = b.min2(b.max2(b.op("Floor", xm), zero), b.sub(nm, two))
+    fa, fm = b.sub(xa, i0), b.sub(xm, j0)
+    base = b.op("Cast", b.add(b.mul(i0, nm), j0), to=I64)  # [S,1], exact: < 2^24
+    nm_i = b.op("Cast", nm, to=I64)
+    one_i = b.const([1], np.int64)
+
+    def at(idx: str) -> str:
+        return b.op("Gather", table, b.op("Squeeze", idx, b.const([-1], np.int64)), axis=0)  # [S,2]
+
+    e = b.add(b.add(b.mul(b.mul(b.sub(one, fa), b.sub(one, fm)), at(base)), b.mul(b.mul(fa, b.sub(one, fm)), at(b.add(base, nm_i)))),
+              b.add(b.mul(b.mul(b.sub(one, fa), fm), at(b.add(base, one_i))), b.mul(b.mul(fa, fm), at(b.add(b.add(base, nm_i), one_i)))))
+    e_spec = b.add(b.mul(r0, b.slice_last(e, 0, 1)), b.mul(b.sub(one, r0), b.slice_last(e, 1, 2)))
+    return b.where(b.gt(n_wo, zero), e_spec, zero)
+
+
 def build_graph() -> onnx.ModelProto:
     """Build and check the shading graph (opset 18)."""
     b = _B([], [])
@@ -241,25 +283,36 @@ def build_graph() -> onnx.ModelProto:
     # f cos_i = r fspec_cos + rho/pi cos_i (1 - r F): a scalar lobe and a rho-weighted lobe.
     g = b.div(cos_l, dist2)  # [S,K]
     a_spec = b.where(chi, b.mul(b.mul(r, fspec_cos), g), zero)
-    a_diff = b.where(chi, b.mul(b.div(b.mul(cos_i, b.sub(one, b.mul(r, F))), b.const(math.pi)), g), zero)
+    # §10.2: a compensated material weights the diffuse by 1 - r E_spec(n.wo) instead of 1 - r F
+    comp = b.unsq(b.gt(b.op("Gather", "mat_energy", material, axis=0), b.const(0.5)), -1)  # [S,1]
+    f_diff = b.where(comp, _specular_albedo(b, shin, r0, n_wo2, "albedo_grid", "albedo_table"), F)  # [S,K]
+    a_diff = b.where(chi, b.mul(b.div(b.mul(cos_i, b.sub(one, b.mul(r, f_diff))), b.const(math.pi)), g), zero)
     L_spec = b.op("MatMul", a_spec, sw)  # [S,3]
     L_diff = b.op("MatMul", a_diff, sw)
     b.nodes.append(helper.make_node("Add", [L_spec, b.mul(rho, L_diff)], ["L_o"]))
 
-    inputs = [helper.make_tensor_value_info(nm, t, shape) for nm, t, shape, _ in INPUTS]
-    outputs = [helper.make_tensor_value_info(nm, t, shape) for nm, t, shape, _ in OUTPUTS]
-    graph = helper.make_graph(b.nodes, "relight_shade", inputs, outputs, b.inits)
-    for (nm, _, _, doc), vi in zip(INPUTS, graph.input):
-        vi.doc_string = doc
-    for (nm, _, _, doc), vi in zip(OUTPUTS, graph.output):
-        vi.doc_string = doc
+    return finish_model(b, "relight_shade", INPUTS, OUTPUTS,
+                        "Relight Bundle shading stage (spec/shading.md); interface in spec/onnx.md",
+                        {"relight:features": ",".join(GRAPH_FEATURES),
+                         "relight:bitDecoding": "integer Div/Mod (no BitShift/BitwiseAnd)"})
+
+
+def finish_model(b: "_B", name: str, inputs_table: list, outputs_table: list, doc: str,
+                 props: dict[str, str]) -> onnx.ModelProto:
+    """The checked, shape-inferred model of the nodes in ``b``: graph inputs and outputs from the
+    (name, type, shape, meaning) tables with their meanings as doc strings, opset OPSET, IR 8
+    (onnxruntime of 2024+ reads IR 8 with opset 18), and ``props`` plus relight:specVersion."""
+    inputs = [helper.make_tensor_value_info(nm, t, shape) for nm, t, shape, _ in inputs_table]
+    outputs = [helper.make_tensor_value_info(nm, t, shape) for nm, t, shape, _ in outputs_table]
+    graph = helper.make_graph(b.nodes, name, inputs, outputs, b.inits)
+    for (_, _, _, meaning), vi in zip(inputs_table, graph.input):
+        vi.doc_string = meaning
+    for (_, _, _, meaning), vi in zip(outputs_table, graph.output):
+        vi.doc_string = meaning
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)],
-                              producer_name="relight", producer_version=SPEC_VERSION,
-                              doc_string="Relight Bundle shading stage (spec/shading.md); interface in spec/onnx.md")
-    model.ir_version = 8  # onnxruntime of 2024+ reads IR 8 with opset 18
-    helper.set_model_props(model, {"relight:specVersion": SPEC_VERSION,
-                                   "relight:features": ",".join(GRAPH_FEATURES),
-                                   "relight:bitDecoding": "integer Div/Mod (no BitShift/BitwiseAnd)"})
+                              producer_name="relight", producer_version=SPEC_VERSION, doc_string=doc)
+    model.ir_version = 8
+    helper.set_model_props(model, {"relight:specVersion": SPEC_VERSION, **props})
     onnx.checker.check_model(model, full_check=True)
     return onnx.shape_inference.infer_shapes(model, check_type=True, strict_mode=True)
 

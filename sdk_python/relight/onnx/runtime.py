@@ -15,18 +15,37 @@ import numpy as np
 import onnx
 import onnxruntime as ort
 
-from ..errors import Location, RelightError
+from ..errors import InvalidRequest, Location, RelightError
 from ..features import require_features
 from ..limits import check_finite_image
 from ..look import ResolvedLook, SurfaceLook, load_look, read_map_file, resolve_look
 from ..maps import MapError, MapTooLarge, load_height_map, load_normal_map
 from ..model import NO_PAGE, PAGE_LIT, PAGE_MIXED
 from ..reader import Bundle, open_bundle
+from ..reshading import IndirectImages, coverage_fractions, dind, read_indirect
 from ..threads import ONNX_RESERVED_CORES, choose_threads
 from ..validate import validate
-from .graph import GRAPH_FEATURES, build_graph
+from .analytic_graph import build_analytic_graph
+from .analytic_host import AnalyticShader, shading_cells
+from .graph import GRAPH_FEATURES, albedo_inputs, build_graph
 
-__all__ = ["OnnxRenderer", "light_samples", "session_options", "DEFAULT_CHUNK_ELEMENTS"]
+__all__ = ["OnnxRenderer", "light_samples", "session_options", "check_request", "DEFAULT_CHUNK_ELEMENTS"]
+
+ESTIMATORS = ("mc", "analytic")
+
+
+def check_request(estimator: str, prefilter: bool, shading_rate: int | None, S: int) -> tuple[str, bool, int]:
+    """The resolved (estimator, prefilter, shading rate k) of a request, or ValueError naming the
+    argument: estimator one of ESTIMATORS; k an integer from 1 to S that divides S (None: S), else
+    relight.errors.InvalidRequest (a ValueError; relight render exits 2, spec/analytic.md §1)."""
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator={estimator!r}: use one of {list(ESTIMATORS)}")
+    k = S if shading_rate is None else shading_rate
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= S or S % k:
+        detail = (f"use a whole number k from 1 to S = {S} that divides S (k x k shading cells per pixel), "
+                  "or None for every subsample")
+        raise InvalidRequest(f"shading_rate={shading_rate!r}: {detail}", detail)
+    return estimator, bool(prefilter), int(k)
 
 #: Subsample x sample pairs per graph call: the graph's widest tensors are [S, K, 3] float32, so
 #: 2^21 pairs keep each at 24 MiB and the whole call well under 1 GiB of intermediates.
@@ -97,11 +116,24 @@ class OnnxRenderer:
     the usable physical cores, at most 8; ValueError for a count that is not a whole number from 1 to 1024);
     spinning: let idle pool threads spin-wait (faster on an otherwise idle CPU, far slower on a
     busy one; default off). The options used are :attr:`session_options`.
+    indirect: re-shade the stored indirect light in delta mode (spec/indirect.md, relight.reshading):
+    None = when the bundle declares composite:indirect; False = never (not loaded); True = require it
+    (ValueError if not declared).
+    estimator: "mc" (spec/shading.md §11, the graph of relight.onnx.graph) or "analytic"
+    (spec/analytic.md, the graph of relight.onnx.analytic_graph, hosted by
+    relight.onnx.analytic_host); prefilter: mip-mapped map lookups and Toksvig's shininess (with
+    "mc" the analytic graph's Monte Carlo sums run, as its lookup is the one that prefilters);
+    shading_rate: k x k shading cells per pixel (None: S = max(ssGeometry, ssUV), every subsample;
+    k must divide S). As relight.render.Renderer: ValueError for a value outside these, naming the
+    argument. ``model`` must then be the graph the request runs: the analytic one for "analytic"
+    or prefiltering.
     """
 
     def __init__(self, bundle: Bundle | str | os.PathLike, providers: list[str] | None = None,
                  model: str | os.PathLike | None = None, chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
-                 validate_bundle: bool = True, threads: int | None = None, spinning: bool = False) -> None:
+                 validate_bundle: bool = True, threads: int | None = None, spinning: bool = False,
+                 indirect: bool | None = None, estimator: str = "mc", prefilter: bool = False,
+                 shading_rate: int | None = None) -> None:
         self.session_options = session_options(threads, spinning)
         self.threads = self.session_options.intra_op_num_threads
         self.bundle = bundle if isinstance(bundle, Bundle) else open_bundle(bundle)
@@ -117,13 +149,29 @@ class OnnxRenderer:
         if missing:
             raise ValueError(f"onnxruntime execution provider(s) {missing} not available here; "
                              f"available: {ort.get_available_providers()}")
-        proto = onnx.load(str(model)) if model is not None else build_graph()
+        self.estimator, self.prefilter, self.shading_rate = check_request(
+            estimator, prefilter, shading_rate, max(m.ss_geometry, m.ss_uv))
+        if model is not None:
+            proto = onnx.load(str(model))
+        else:
+            proto = build_analytic_graph() if self.estimator == "analytic" or self.prefilter else build_graph()
         self.session = ort.InferenceSession(proto.SerializeToString(), sess_options=self.session_options,
                                             providers=providers)
         self.chunk_elements = chunk_elements
         self._maps: dict[tuple, np.ndarray] = {}
         self._base: np.ndarray | None = None
         self._prepare()
+        self._analytic = None
+        if self.estimator == "analytic" or self.prefilter:
+            self._analytic = AnalyticShader(self, self.session, self.prefilter, self.rate // self.shading_rate,
+                                            self.estimator)
+        self.indirect: IndirectImages | None = None
+        declared = "composite:indirect" in m.features
+        if indirect and not declared:
+            raise ValueError(f"indirect=True: {self.bundle.path} does not declare composite:indirect "
+                             f"(it declares {sorted(m.features)})")
+        if declared and indirect is not False:
+            self.indirect = self._load_indirect()
 
     # -- loading, once -------------------------------------------------------------------------
     def _prepare(self) -> None:
@@ -139,6 +187,13 @@ class OnnxRenderer:
         gid = g.surface_id[gy, gx]
         # shading.md §11: a subsample at the camera position (x = 0) has no w_o and contributes 0
         covered = (gid != 0) & (gid == u.surface_id[uy, ux]) & g.P[gy, gx].any(axis=-1)
+        # Shading cells: one representative per surface and cell, weighted by its coverage (None: k = S).
+        self.cell_weights = None
+        if self.shading_rate != S:
+            reps, counts = shading_cells(covered, gid, S, self.shading_rate)
+            covered = np.zeros_like(covered)
+            covered.flat[reps] = True
+            self.cell_weights = counts / float(S * S)
         self.flat_index = np.flatnonzero(covered)
         gy, gx, uy, ux = gy[covered], gx[covered], uy[covered], ux[covered]
         row_of = {s.surface_id: i for i, s in enumerate(m.surfaces)}
@@ -177,6 +232,15 @@ class OnnxRenderer:
         self.work = np.flatnonzero(lit)
         self.words = words[lit]
         self.shape = (H, W)
+
+    def _load_indirect(self) -> IndirectImages:
+        """The stored terms and E images, with c_sigma from this bundle's coverage (host side)."""
+        b, m = self.bundle, self.bundle.manifest
+        data = read_indirect(b)
+        g, u = b.geometry(), b.uv()
+        cov = coverage_fractions(g.surface_id, u.surface_id, ~g.P.any(axis=-1), m.width, m.height, m.ss_geometry,
+                                 m.ss_uv, sorted(data.E))
+        return IndirectImages(data.terms, {sid: np.asarray(e, np.float32) for sid, e in data.E.items()}, cov)
 
     def clear_cache(self) -> None:
         """Forget D(base) of delta mode: the next delta render shades the base look again
@@ -227,6 +291,7 @@ class OnnxRenderer:
         M = len(m.surfaces)
         color = np.zeros((M, 3), np.float32)
         params = np.zeros((M, 4), np.float32)
+        energy = np.zeros(M, np.float32)
         uvt = np.zeros((M, 6), np.float32)
         mmap = np.zeros((M, 3), np.int64)
         texels = [np.array([[0.0, 0.0, 1.0]], np.float32)]  # a 1x1 flat map for unmapped rows
@@ -238,6 +303,7 @@ class OnnxRenderer:
             t = self._map(sl, s.name)
             color[i] = mat.base_color
             params[i] = (mat.reflectivity, mat.r0, mat.shininess, 0.0 if t is None else 1.0)
+            energy[i] = 1.0 if mat.energy_compensation else 0.0
             th = math.radians(math.fmod(float(sl.uv_rotation_deg), 360.0))  # shading.md §4: reduced exactly first
             uvt[i] = (sl.uv_scale[0], sl.uv_scale[1], math.cos(th), math.sin(th), sl.uv_offset[0], sl.uv_offset[1])
             if t is not None:
@@ -245,12 +311,27 @@ class OnnxRenderer:
                 texels.append(t.reshape(-1, 3).astype(np.float32))
                 offset += t.shape[0] * t.shape[1]
         return {"mat_base_color": color, "mat_params": params, "mat_uv": uvt, "mat_map": mmap,
-                "texels": np.concatenate(texels)}
+                "texels": np.concatenate(texels), "mat_energy": energy, **albedo_inputs()}
 
     # -- shading -------------------------------------------------------------------------------
     def direct(self, look: ResolvedLook) -> np.ndarray:
         """The resolved direct image D(look), float32 [H, W, 3] (spec §12)."""
         m = self.bundle.manifest
+        L = self._analytic.shade(look) if self._analytic is not None else self._shade_mc(look)
+        H, W = self.shape
+        S = self.rate
+        if self.cell_weights is not None:  # shading cells: each representative weighted by its coverage
+            flat = self.flat_index[self.work]
+            pix = (flat // W // S) * m.width + (flat % W) // S
+            acc = np.zeros((m.height * m.width, 3), np.float64)
+            np.add.at(acc, pix, L * self.cell_weights[self.work, None])
+            return acc.reshape(m.height, m.width, 3).astype(np.float32)
+        img = np.zeros((H * W, 3), np.float32)
+        img[self.flat_index[self.work]] = L
+        return img.reshape(m.height, S, m.width, S, 3).mean(axis=(1, 3), dtype=np.float64).astype(np.float32)
+
+    def _shade_mc(self, look: ResolvedLook) -> np.ndarray:
+        """L_o of every work row by the Monte Carlo graph (float32 [rows, 3])."""
         pos, nrm, wgt, _ = light_samples(self.bundle, look)
         tables = self._tables(look)
         K = pos.shape[0]
@@ -262,16 +343,17 @@ class OnnxRenderer:
                      "material": self.material[idx], "vis_words": self.words[a:a + step],
                      "sample_pos": pos, "sample_normal": nrm, "sample_weight": wgt, **tables}
             L[a:a + step] = self.session.run(["L_o"], feeds)[0]
-        H, W = self.shape
-        img = np.zeros((H * W, 3), np.float32)
-        img[self.flat_index[self.work]] = L
-        S = self.rate
-        return img.reshape(m.height, S, m.width, S, 3).mean(axis=(1, 3), dtype=np.float64).astype(np.float32)
+        return L
 
-    def render(self, look: ResolvedLook | dict | str | os.PathLike | None = None, mode: str = "direct") -> np.ndarray:
-        """Render ``look`` in ``mode`` ('direct' or 'delta'); float32 [H, W, 3]."""
+    def render(self, look: ResolvedLook | dict | str | os.PathLike | None = None, mode: str = "direct",
+               indirect: bool | None = None) -> np.ndarray:
+        """Render ``look`` in ``mode`` ('direct' or 'delta'); float32 [H, W, 3]. Delta mode adds
+        Dind (the re-shaded indirect light) where the renderer holds indirect data, unless
+        ``indirect`` is False: I = beauty + ((D(look) - D(base)) + Dind)."""
         if mode not in ("direct", "delta"):
             raise ValueError(f"mode must be 'direct' or 'delta', got {mode!r}")
+        if indirect and self.indirect is None:
+            raise ValueError("indirect=True: this renderer holds no indirect data")
         rl = self.resolve(look)
         d = self.direct(rl)
         if mode == "direct":
@@ -283,6 +365,10 @@ class OnnxRenderer:
                                detail=f"features are {b.manifest.features}")
         if self._base is None:
             self._base = self.direct(self.base_look())
-        img = b.beauty() + (d - self._base)
+        change = d - self._base
+        if self.indirect is not None and indirect is not False:
+            surface_ids = {s.name: s.surface_id for s in b.manifest.surfaces}
+            change = change + dind(self.indirect, rl, self.base_look(), surface_ids)
+        img = b.beauty() + change
         check_finite_image(img)
         return img

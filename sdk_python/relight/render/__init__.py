@@ -6,7 +6,9 @@
     img2 = r.render(other_look)                   # reuses everything loaded and cached
 
 Modules: ``renderer`` (the API, per-surface work and its cache, composite modes), ``shading``
-(the per-pair kernel and the rest of the shading math as torch functions), ``scene`` (loading a
+(the per-pair kernel and the rest of the shading math as torch functions), ``analytic`` (the
+analytic estimator of spec/analytic.md: polygon integrals, LTC, ratio estimator), ``prefilter``
+(mip pyramids, footprints, Toksvig, shading cells), ``scene`` (loading a
 bundle into device tensors), ``reference`` (the slow, obvious float64 implementation of
 spec/shading.md the fast path is tested against), ``metrics`` (PSNR, relative MSE, FLIP),
 ``bench`` + ``benchscene`` (``relight bench``), ``cli`` (``relight render``, ``relight bench``).

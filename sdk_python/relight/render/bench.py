@@ -54,7 +54,7 @@ from .benchscene import room_scene
 from .metrics import mean_flip, psnr, rel_mse
 from .renderer import Renderer
 
-__all__ = ["Plan", "plan_for", "run_bench", "time_render", "report", "scenes_report", "environment",
+__all__ = ["Plan", "plan_for", "run_bench", "time_render", "report", "scenes_report", "delta_report", "environment",
            "write_csv", "add_bench_command", "SEED_TABLE_5_1", "SEED_TABLE_5_2"]
 
 #: Seed thesis, Table 5.1: ms on a GTX 1080 Ti, small scene 808x1080, one disc light; None = "< 16.66"
@@ -551,6 +551,23 @@ def scenes_report(result: dict) -> str:
         for p in rows:
             lines.append(f"{p['setting']:<38}{p['median_ms']:>9.1f}{p['pairs'] / 1e6:>9.1f}{_fmt(p['psnr_db'], '.2f'):>9}"
                          f"{_fmt(p['psnr_corrected_db'], '.2f'):>10}{p['mean_flip']:>8.4f}{p['rel_mse']:>10.2e}{p['bundle_bytes'] / 2**20:>10.2f}")
+    if result.get("delta"):
+        lines += ["", delta_report(result["delta"])]
+    return "\n".join(lines)
+
+
+def delta_report(result: dict) -> str:
+    """The delta bench's result as text: one row per (scene, Look, variant)."""
+    env = result["environment"]
+    lines = [f"delta mode against Mitsuba full path tracing ({result['reference']['spp']} spp, "
+             f"{result['reference']['integrator']}) on {env.get('gpu', env['cpu'])}, {result['seconds']:.0f} s; "
+             "bias = sum(img - ref) / sum(ref) on interior pixels",
+             f"{'scene':<22}{'look':<10}{'variant':<16}{'bias':>8}{'changed':>9}{'FLIP':>8}{'PSNR dB':>9}"
+             f"{'ref FLIP':>9}{'terms':>6}{'ind B/px':>9}{'rest B/px':>10}"]
+    for p in result["points"]:
+        lines.append(f"{p['scene']:<22}{p['look']:<10}{p['variant']:<16}{p['bias']:>+8.1%}{p['bias_changed']:>+9.1%}"
+                     f"{p['mean_flip']:>8.3f}{p['psnr_db']:>9.2f}{p['reference_noise_flip']:>9.3f}"
+                     f"{p['indirect_terms']:>6}{p['indirect_bytes_per_pixel']:>9.1f}{p['other_bytes_per_pixel']:>10.1f}")
     return "\n".join(lines)
 
 

@@ -15,7 +15,7 @@ import math
 import sys
 from pathlib import Path
 
-__all__ = ["add_commands", "cmd_render", "OUTPUT_KINDS"]
+__all__ = ["add_commands", "cmd_render", "OUTPUT_KINDS", "shading_rate_arg"]
 
 OUTPUT_KINDS = (".exr", ".png")
 
@@ -58,7 +58,33 @@ def _write_output(out: Path, kind: str, img, ev: float) -> None:
     write_exr_rgb(out, scaled, arg="-o")
 
 
+def shading_rate_arg(text: str) -> int:
+    """argparse type of ``--shading-rate``: a whole number >= 1 (whether it divides the bundle's
+    S is checked by the renderer: relight.errors.InvalidRequest)."""
+    try:
+        k = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of shading cells per pixel side, "
+                                         "e.g. 1 or 2") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: the shading rate is at least 1 (one cell per pixel)")
+    return k
+
+
 def cmd_render(a: argparse.Namespace) -> int:
+    """``relight render``. A request that is invalid for the bundle (spec/analytic.md §1: a shading
+    rate that does not divide its S; relight.errors.InvalidRequest, from either backend) exits 2 like a bad
+    argument, with one line ``relight render: --shading-rate K: ...`` and no image."""
+    from relight.errors import InvalidRequest
+
+    try:
+        return _render(a)
+    except InvalidRequest as e:
+        print(f"relight render: --shading-rate {a.shading_rate}: {e.detail}", file=sys.stderr)
+        return 2
+
+
+def _render(a: argparse.Namespace) -> int:
     from relight.files import check_output
 
     out = check_output(a.output, "-o", suffix=".exr")
@@ -78,9 +104,10 @@ def cmd_render(a: argparse.Namespace) -> int:
         providers = {"cpu": ["CPUExecutionProvider"], "cuda": ["CUDAExecutionProvider", "CPUExecutionProvider"]}.get(a.device)
         if providers is None:
             raise ValueError(f"--device {a.device!r}: use cpu or cuda")
-        ro = OnnxRenderer(a.bundle, providers=providers, threads=a.threads)
+        ro = OnnxRenderer(a.bundle, providers=providers, threads=a.threads, estimator=a.estimator,
+                          prefilter=a.prefilter, shading_rate=a.shading_rate)
         t0 = time.perf_counter()
-        img = ro.render(a.look, a.mode)
+        img = ro.render(a.look, a.mode, indirect=False if a.no_indirect else None)
         ms = (time.perf_counter() - t0) * 1e3
         _write_output(out, kind, img, float(a.exposure))
         if not a.quiet:
@@ -89,13 +116,18 @@ def cmd_render(a: argparse.Namespace) -> int:
                   f"render {ms:.1f} ms",
                   file=sys.stderr)
         return 0
-    r = Renderer(a.bundle, device=a.device, compile=compile_, threads=a.threads)
+    r = Renderer(a.bundle, device=a.device, compile=compile_, threads=a.threads,
+                 indirect=False if a.no_indirect else None, estimator=a.estimator, prefilter=a.prefilter,
+                 shading_rate=a.shading_rate)
     img = r.render(a.look, a.mode)  # never non-finite: the renderer refuses such an image (RB-SHD-001)
     _write_output(out, kind, img, float(a.exposure))
     st = r.stats
     if not a.quiet:
         print(f"wrote {out} ({r.manifest.width}x{r.manifest.height}, mode {a.mode}, {r.device}, {r.threads} threads): "
-              f"render {st.seconds * 1e3:.1f} ms, {st.pairs / 1e6:.2f} M sample pairs, load {r.load_seconds:.2f} s",
+              f"render {st.seconds * 1e3:.1f} ms, {st.pairs / 1e6:.2f} M sample pairs, load {r.load_seconds:.2f} s"
+              + (f", estimator {r.estimator}" if r.estimator != "mc" else "")
+              + (", prefiltered" if r.prefilter else "")
+              + (f", shading rate {r.shading_rate}" if r.shading_rate != r.scene.rate else ""),
               file=sys.stderr)
     return 0
 
@@ -112,7 +144,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--look", default=None, help="Look JSON file (default: the bundle's base look)")
     p.add_argument("-o", "--output", required=True, help="output image: .exr (linear) or .png (tone mapped)")
     p.add_argument("--mode", choices=("direct", "delta"), default="direct",
-                   help="direct: relit direct light only; delta: beauty + D(look) - D(base) (default direct)")
+                   help="direct: relit direct light only; delta: beauty + D(look) - D(base), plus the re-shaded "
+                        "indirect light where the bundle declares composite:indirect (default direct)")
+    p.add_argument("--no-indirect", action="store_true",
+                   help="delta mode without re-shading the stored indirect light of a bundle declaring "
+                        "composite:indirect (spec/indirect.md): beauty + D(look) - D(base) as spec 1.0, for comparison")
     p.add_argument("--device", default="cpu", type=device_arg, help="cpu, cuda or cuda:N (default cpu)")
     p.add_argument("--backend", choices=("torch", "onnx"), default="torch",
                    help="torch: relight.render.Renderer; onnx: the exported graph on onnxruntime (relight.onnx)")
@@ -124,6 +160,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help=f"CPU threads of the renderer (torch intra-op, or the onnxruntime session); default: "
                         f"${THREADS_ENV}, else $OMP_NUM_THREADS, else the usable physical cores less one, "
                         f"at least 1 and at most {MAX_DEFAULT_THREADS}")
+    p.add_argument("--estimator", choices=("mc", "analytic"), default="mc",
+                   help="mc: the stored samples (spec/shading.md §11, default); analytic: closed-form light per "
+                        "light with ratio-estimated shadows (spec/analytic.md)")
+    p.add_argument("--prefilter", action="store_true",
+                   help="prefilter normal and height maps (mip pyramid, trilinear lookup, Toksvig; spec/analytic.md)")
+    p.add_argument("--shading-rate", type=shading_rate_arg, default=None, metavar="K",
+                   help="shade K x K cells per pixel (K must divide the bundle's max(ssGeometry, ssUV); default: "
+                        "every shading subsample). A K that does not divide it is an invalid request: exit 2")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary line on stderr")
     p.set_defaults(fn=cmd_render)
 

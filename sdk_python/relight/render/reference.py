@@ -16,6 +16,7 @@ import os
 
 import numpy as np
 
+from relight.energy import specular_albedo
 from relight.errors import Location, RelightError
 from relight.look import ResolvedLook, SurfaceLook, load_look, resolve_look
 from relight.maps import map_samples
@@ -181,6 +182,8 @@ def _shade_subsample(x: np.ndarray, N: np.ndarray, T: np.ndarray, uv: np.ndarray
         return np.zeros(3)  # §11: a subsample at the camera position has no w_o and contributes 0
     wo = -x / xlen
     nwo = float(n @ wo)
+    # §10.2: a compensated diffuse weight 1 - E_spec(n.w_o) (relight.energy's table, as the runtimes)
+    e_spec = float(specular_albedo(s, nwo, R0)) if mat.energy_compensation else None
     Lo = np.zeros(3)
     for light, A, n_l, y, Le, vis in lights.items:
         V = _bits(vis, light.num_samples, gx, gy, P)
@@ -211,7 +214,8 @@ def _shade_subsample(x: np.ndarray, N: np.ndarray, T: np.ndarray, uv: np.ndarray
             fspec_cos = F * D * g
         else:
             fspec_cos = np.zeros_like(F)
-        f_cos = (r * (fspec_cos[:, None] + (1.0 - F)[:, None] * rho[None, :] / math.pi * cos_i[:, None])
+        F_diff = F if e_spec is None else np.full_like(F, e_spec)
+        f_cos = (r * (fspec_cos[:, None] + (1.0 - F_diff)[:, None] * rho[None, :] / math.pi * cos_i[:, None])
                  + (1.0 - r) * rho[None, :] / math.pi * cos_i[:, None])  # [k, 3]
         Lo += A / light.num_samples * (Le[None, :] * f_cos * (cos_l / (dist * dist))[:, None]).sum(0)
     return Lo

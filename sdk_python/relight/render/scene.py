@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from relight.errors import Location, RelightError
-from relight.format import GEOMETRY_FILE, SPEC_VERSION, UV_FILE
+from relight.format import GEOMETRY_FILE, INDIRECT_FILE, SPEC_VERSION, UV_FILE
 from relight.limits import light_radiance_problem
 from relight.model import PAGE_LIT, PAGE_MIXED, PAGE_OCCLUDED, BundleData, Light, LightVisibility, Manifest
 from relight.reader import Bundle, open_bundle
@@ -128,13 +128,16 @@ class MemoryBundle:
                   for l in data.lights]
         surfaces = [replace(s, height_scale=_f32(s.height_scale), material=Material(
             tuple(_f32(c) for c in s.material.base_color), _f32(s.material.reflectivity), _f32(s.material.r0),
-            _f32(s.material.shininess))) for s in data.surfaces]
+            _f32(s.material.shininess), bool(s.material.energy_compensation))) for s in data.surfaces]
         files = {"geometry": GEOMETRY_FILE, "uv": UV_FILE}
+        if data.indirect is not None:
+            files["indirect"] = INDIRECT_FILE
         self.manifest = Manifest(
             spec_version=SPEC_VERSION, features=features_of(data), resolution=tuple(data.resolution),
             ss_geometry=data.ss_geometry, ss_uv=data.ss_uv, page_size=data.page_size,
             precision=dict(data.precision), files=files, camera=data.camera, lights=lights,
             surfaces=surfaces, mixed_pages={l.index: int(v.pool.shape[0]) for l, v in zip(data.lights, data.visibility)},
+            indirect_terms=None if data.indirect is None else [dict(t) for t in data.indirect.terms],
         )
         self.base_look = data.base_look
         self.path = "<memory>"
@@ -159,6 +162,19 @@ class MemoryBundle:
     def beauty(self) -> np.ndarray | None:
         b = self.data.beauty
         return None if b is None else np.asarray(b, np.float32)
+
+    def indirect(self):
+        """The indirect terms (relight.model.IndirectIrradiance) rounded as the writer stores them
+        (``storage`` half or float), or None."""
+        from relight.model import IndirectIrradiance
+
+        ind = self.data.indirect
+        if ind is None:
+            return None
+        dt = np.float16 if ind.storage == "half" else np.float32
+        return IndirectIrradiance([dict(t) for t in ind.terms],
+                                  {sid: np.asarray(e).astype(dt).astype(np.float32) for sid, e in ind.E.items()},
+                                  ind.storage)
 
     def read_file(self, rel: str) -> bytes:
         if rel not in self.data.maps:

@@ -36,6 +36,7 @@ __all__ = [
     "SAMPLE_ROWS",
     "DIST_GUARD_REL",
     "pair_sums",
+    "pair_sums_ratio",
     "pair_sums_grouped",
     "GEO_COLUMNS",
     "MEMBER_COLUMNS",
@@ -93,6 +94,44 @@ def pair_sums(xl: torch.Tensor, sub: torch.Tensor, smp: torch.Tensor, shininess:
     so values of non-contributing pairs (inf or NaN: dist = 0, log of a negative n.h) never reach
     the sums.
     """
+    ok, ws, wd, phi = _pair_terms(xl, sub, smp, shininess)
+    if words is not None and bits is not None:
+        ok = ok & _visible(words, bits)
+    # Select with where *after* every product: for a dropped pair any factor may be inf or NaN
+    # (dist = 0: inv = inf), and 0 * NaN would leak into the sums.
+    zero = torch.zeros((), dtype=ws.dtype, device=ws.device)
+    return torch.stack([torch.where(ok, ws, zero).sum(1), torch.where(ok, ws * phi, zero).sum(1),
+                        torch.where(ok, wd, zero).sum(1), torch.where(ok, wd * (1.0 - phi), zero).sum(1)], dim=1)
+
+
+def _visible(words: torch.Tensor, bits: torch.Tensor) -> torch.Tensor:
+    """bool [m, k]: V of each (row, sample): bit ``bits % 32`` of word ``bits // 32`` (bundle.md §6.5)."""
+    w = words[:, (bits >> 5).long()]
+    return ((w >> (bits & 31)) & 1) != 0
+
+
+def pair_sums_ratio(xl: torch.Tensor, sub: torch.Tensor, smp: torch.Tensor, shininess: torch.Tensor,
+                    words: torch.Tensor, bits: torch.Tensor) -> torch.Tensor:
+    """The sums of the ratio estimator (spec/analytic.md) over one chunk of one light's samples, in
+    one pass: (A1 with V, A1 without V, B1 with V, B1 without V, number of samples with V = 1).
+
+    Args as :func:`pair_sums` (``words`` and ``bits`` required: mixed pages); ``shininess`` may be
+    float32 [m, 1] (a per-subsample s'). Returns float32 [m, 5]. The sums with V equal
+    pair_sums(..., words, bits)[:, (0, 2)] and those without V pair_sums(...)[:, (0, 2)] exactly
+    (the same terms, selected and summed in the same order)."""
+    ok, ws, wd, _ = _pair_terms(xl, sub, smp, shininess)
+    vis = _visible(words, bits)
+    okv = ok & vis
+    zero = torch.zeros((), dtype=ws.dtype, device=ws.device)
+    return torch.stack([torch.where(okv, ws, zero).sum(1), torch.where(ok, ws, zero).sum(1),
+                        torch.where(okv, wd, zero).sum(1), torch.where(ok, wd, zero).sum(1),
+                        vis.to(ws.dtype).sum(1)], dim=1)
+
+
+def _pair_terms(xl: torch.Tensor, sub: torch.Tensor, smp: torch.Tensor,
+                shininess: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The per-pair terms of :func:`pair_sums` without V: (chi without V, Ws, Wd, phi), each [m, k];
+    Ws, Wd and phi are meaningful only where chi holds (elsewhere they may be inf or NaN)."""
     xpx, xpy, xpz = xl[:, 0:1], xl[:, 1:2], xl[:, 2:3]
     dx = smp[0:1] - xpx
     dy = smp[1:2] - xpy
@@ -105,9 +144,6 @@ def pair_sums(xl: torch.Tensor, sub: torch.Tensor, smp: torch.Tensor, shininess:
     # dot products equal those of the cosines: dist > 0 is part of the guard).
     guard2 = (DIST_GUARD_REL * DIST_GUARD_REL) * torch.maximum(sub[:, 11:12], smp[3:4])
     ok = (a > 0) & (g > 0) & (b > 0) & (dist2 > 0) & (dist2 >= guard2)
-    if words is not None and bits is not None:
-        w = words[:, (bits >> 5).long()]
-        ok = ok & (((w >> (bits & 31)) & 1) != 0)
     inv = torch.rsqrt(dist2)
     cos_i = a * inv
     # h = (w_i + w_o) / |w_i + w_o| from its components: at grazing view and light w_i ~ -w_o, and
@@ -138,11 +174,7 @@ def pair_sums(xl: torch.Tensor, sub: torch.Tensor, smp: torch.Tensor, shininess:
     w_l = (b * inv) * (inv * inv)  # cos_l / dist^2 (bounded: cos_l <= 1, dist^2 >= the guard)
     ws = (d_pow * g_st) * w_l
     wd = cos_i * w_l
-    # Select with where *after* every product: for a dropped pair any factor may be inf or NaN
-    # (dist = 0: inv = inf), and 0 * NaN would leak into the sums.
-    zero = torch.zeros((), dtype=ws.dtype, device=ws.device)
-    return torch.stack([torch.where(ok, ws, zero).sum(1), torch.where(ok, ws * phi, zero).sum(1),
-                        torch.where(ok, wd, zero).sum(1), torch.where(ok, wd * (1.0 - phi), zero).sum(1)], dim=1)
+    return ok, ws, wd, phi
 
 
 #: Columns of the per-geometry-subsample input of :func:`pair_sums_grouped` (float32 [g, 7]).
