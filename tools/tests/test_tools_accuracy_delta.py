@@ -40,18 +40,20 @@ BASE_BIAS_MAX = 0.01
 #: blue walls, spec 1.0's delta (the indirect light keeps the grey walls' colour): measured +95.1 %
 #: (walls +120 %). Lower bound, so that the model error is shown to be there: half of it.
 PLAIN_BIAS_MIN = 0.45
-#: blue walls with Dind: measured +4.4 % (walls +6.5 %). Bound: measured + 3 points.
-INDIRECT_BIAS_MAX = 0.075
-#: ... and Dind removes most of the bias: |with| / |without| measured 0.046; bound 0.10.
+#: blue walls with Dind (re-shading albedo a = rt + r Fbar, spec/indirect.md §4): measured +0.15 %
+#: (walls +1.2 %; with the diffuse-only bracket rt it was +4.4 %, walls +6.5 %). Bound: measured + 3 points.
+INDIRECT_BIAS_MAX = 0.032
+#: ... and Dind removes most of the bias: |with| / |without| measured 0.0016; bound 0.10.
 INDIRECT_BIAS_FRACTION = 0.10
-#: Mean HDR-FLIP on the interior pixels, blue walls with Dind: measured 0.146 (without: 0.557; the
-#: reference's own half-vs-half FLIP 0.032); bound measured x 1.3. Dind must also at least halve it.
-INDIRECT_FLIP_MAX = 0.19
+#: Mean HDR-FLIP on the interior pixels, blue walls with Dind: measured 0.131 (without: 0.557; the
+#: reference's own half-vs-half FLIP 0.032; this bake's 1x2 SS, 32 samples and 128 paths per pixel add
+#: their own noise); bound measured x 1.3. Dind must also at least halve it.
+INDIRECT_FLIP_MAX = 0.17
 #: New tile relief (hexagon; its colour is a little lighter than the walls'): without Dind measured
-#: -7.5 %, with Dind -2.6 % (FLIP 0.099 -> 0.041); Dind re-shades the colour change, what it cannot
+#: -7.5 %, with Dind -2.4 % (FLIP 0.099 -> 0.039); Dind re-shades the colour change, what it cannot
 #: model (the relief's effect on the incident indirect light) stays. Bounds: |bias| measured + 3 points.
 HEXAGON_PLAIN_BIAS_MAX = 0.105
-HEXAGON_INDIRECT_BIAS_MAX = 0.056
+HEXAGON_INDIRECT_BIAS_MAX = 0.054
 #: The check against a deliberately wrong image: the with-Dind image scaled by this factor.
 WRONG_SCALE = 1.03
 
