@@ -47,11 +47,13 @@ import dataclasses
 import hashlib
 import inspect
 import json
+import logging
 import math
 import os
 import re
 import statistics
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -77,6 +79,13 @@ PREVIEW_FLIP = 0.02
 #: The samples sweep's plateau: the fewest samples whose seed-mean penumbra FLIP is within this
 #: fraction of the variant's own at the most samples (more samples buy less than this).
 PLATEAU_MARGIN = 0.10
+#: torch._dynamo's recompile limit while the bench runs (torch's default: 8). A compiled kernel is
+#: guarded on the intra-op thread count and its input sizes, so alternating thread counts over many
+#: bundle sizes needs more than 8 variants of one kernel; past the limit dynamo runs the kernel eagerly
+#: (measured: the tiny plan hit 8 after ~40 min, the small plan after 6 points), and the point's time
+#: would not be the compiled renderer's. Recompiles happen in the warm-up render, outside the timing.
+#: Any fallback that still happens is listed in the result (``dynamo_fallbacks``).
+RECOMPILE_LIMIT = 64
 #: Converter modules whose source is part of a cache key (a change to any of them misses the cache).
 _REFERENCE_SOURCES = ("reference.py", "bsdf.py", "scene.py", "render.py", "mitsuba_env.py")
 _BAKE_SOURCES = ("bake.py", "sampling.py", "bsdf.py", "scene.py", "render.py", "mitsuba_env.py")
@@ -145,12 +154,14 @@ PLANS: dict[str, EstimatorPlan] = {
                           {"base": 4096, "hexagon": 4096, "glossy": 65536}),
     # 808x1080: mc at 4x8 SS and 256 samples takes ~1 min a render on the 2-core CPU, so its grid is
     # the 1.0 estimator (prefilter off, k = S) at fewer settings; the analytic grid is full.
-    "small": EstimatorPlan("small", "bathroom-small", ("base", "hexagon"),
-                           [Setting(1, 1, "64"), Setting(2, 2, "64"), Setting(2, 4, "64"), Setting(4, 4, "256"),
-                            Setting(4, 8, "256")],
-                           {"mc": [(False, (0,))], "analytic": [(False, (1, 2, 4, 0)), (True, (1, 2, 4, 0))]},
-                           (2, 2), [4, 16, 64, 256], [0], _SAMPLE_VARIANTS[:1] + _SAMPLE_VARIANTS[2:],
-                           {"base": 4096, "hexagon": 4096}, repeats=3, max_timed_s=20.0),
+    # 808x1080, 64x the pixels of tiny: a render costs 64x (mc at 4x4/8x8 SS and 256 samples ~2.5 min
+    # on the 2-core CPU), so the grid stops at 4x4 SS and k = S only without prefilter (the cheap
+    # shading rates, where the issue's <= 1 s and <= 100 ms targets could be met, keep both); no
+    # samples sweep (the tiny plan's answers it: the penumbra error depends on the samples, not the size)
+    "small": EstimatorPlan("small", "bathroom-small", ("base",),
+                           [Setting(1, 1, "64"), Setting(2, 2, "64"), Setting(2, 4, "64"), Setting(4, 4, "256")],
+                           {e: [(False, (1, 2, 0)), (True, (1, 2))] for e in ESTIMATORS},
+                           None, [], [], [], {"base": 4096, "hexagon": 4096}, repeats=3, max_timed_s=20.0),
     "quick": EstimatorPlan("quick", "bathroom-small-tiny", ("base",), [Setting(1, 1, "16"), Setting(2, 4, "64")],
                            _FULL_GRID, (2, 2), [4, 16], [0], _SAMPLE_VARIANTS[:1] + _SAMPLE_VARIANTS[2:],
                            {"base": 512}, repeats=2, max_timed_s=5.0),
@@ -489,15 +500,58 @@ def _env() -> dict:
     env = environment("cpu")
     env["nice"] = os.nice(0)
     env["load_avg_start"] = list(os.getloadavg())
+    # the renderer's code and data as measured (the working tree need not be committed)
+    import relight
+
+    sdk = Path(relight.__file__).resolve().parent
+    env["renderer_sources"] = {str(f.relative_to(sdk)): _sha(f.read_bytes())[:16]
+                               for f in sorted([*sdk.glob("render/*.py"), sdk / "ltc.py", *sdk.glob("data/*")]) if f.is_file()}
     env["RELIGHT_NUM_THREADS"] = os.environ.get("RELIGHT_NUM_THREADS")
     env["OMP_NUM_THREADS"] = os.environ.get("OMP_NUM_THREADS")
     return env
 
 
+class _DynamoFallbacks(logging.Handler):
+    """Collects torch._dynamo's warnings that a kernel hit the recompile limit (it then runs eagerly),
+    each with the point being measured when it came."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.where = ""
+        self.seen: list[dict] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        msg = record.getMessage()
+        if "recompile_limit" in msg or "cache_size_limit" in msg:
+            self.seen.append({"while": self.where, "message": msg.splitlines()[0]})
+
+
+@contextmanager
+def _dynamo_watch():
+    import torch._dynamo.config as cfg
+
+    log = logging.getLogger("torch._dynamo")
+    h = _DynamoFallbacks()
+    old = cfg.recompile_limit
+    cfg.recompile_limit = max(old, RECOMPILE_LIMIT)
+    log.addHandler(h)
+    try:
+        yield h
+    finally:
+        log.removeHandler(h)
+        cfg.recompile_limit = old
+
+
 def run_estimator_bench(plan: EstimatorPlan, out_dir: str | os.PathLike, cache_dir: str | os.PathLike | None = None,
                         compile: bool | None = True, progress: bool = True) -> dict:
     """Run ``plan``; write the outputs of the module docstring into ``out_dir``; return the result
-    (the JSON document). ``cache_dir``: references and bakes (default ``out_dir/cache``)."""
+    (the JSON document). ``cache_dir``: references and bakes (default ``out_dir/cache``). torch's
+    recompile limit is RECOMPILE_LIMIT meanwhile."""
+    with _dynamo_watch() as watch:
+        return _run(plan, out_dir, cache_dir, compile, progress, watch)
+
+
+def _run(plan: EstimatorPlan, out_dir, cache_dir, compile: bool | None, progress: bool, watch: _DynamoFallbacks) -> dict:
     from relight import open_bundle
     from relight.render import Renderer
 
@@ -583,6 +637,7 @@ def run_estimator_bench(plan: EstimatorPlan, out_dir: str | os.PathLike, cache_d
             validated = True
             for lk, doc in looks.items():
                 bar.set_postfix_str(f"{st.label} {v.label(s)} {lk}")
+                watch.where = f"{st.label} {v.label(s)} {lk}"
                 img = None
                 first_point = None
                 for n in counts:
@@ -626,6 +681,7 @@ def run_estimator_bench(plan: EstimatorPlan, out_dir: str | os.PathLike, cache_d
                     r, why = None, f"{type(e).__name__}: {e}"
                 for lk, doc in looks.items():
                     bar.set_postfix_str(f"samples {st.samples} seed {seed} {v.label(s)} {lk}")
+                    watch.where = f"samples sweep {st.label} seed {seed} {v.label(s)} {lk} (untimed)"
                     if r is None:
                         unsupported.append({"setting": st.label, "variant": v.label(s), "reason": why, "sweep": "samples"})
                         bar.update()
@@ -652,6 +708,7 @@ def run_estimator_bench(plan: EstimatorPlan, out_dir: str | os.PathLike, cache_d
         "bakes": [{"setting": st.label, "seed": seed, "bake_s": v["bake_s"], "cached": v["cached"], "visibility": v["vis"]}
                   for (st, seed), v in bakes.items()],
         "points": [asdict(p) for p in points], "unsupported": unsupported,
+        "recompile_limit": RECOMPILE_LIMIT, "dynamo_fallbacks": watch.seen,
     }
     result["fronts"] = fronts(result["points"])
     result["ratios"] = ratios(result["points"])
@@ -1008,13 +1065,15 @@ def _picture(path: Path, scene: str, look: str, ref: dict, mask: np.ndarray, k: 
     fig, axes = plt.subplots(2, ncol, figsize=(ncol * 2.7 * max(w / h, 0.6), 2 * 3.5), squeeze=False)
     axes[0][0].imshow(to_srgb8(np.where(mask[..., None], r, 0), exposure), interpolation="nearest")
     axes[0][0].set_title(f"Mitsuba direct ({ref['spp']} spp)", fontsize=7)
+    # FLIP maps on one scale that shows them: 0 .. the 99.5th percentile of all shown (at least 0.05)
+    vmax = max(0.05, float(np.percentile(np.concatenate([e["flip"][mask] for _, e in pairs]), 99.5)))
     for j, (title, e) in enumerate(pairs, start=1):
         p = e["point"]
         axes[0][j].imshow(to_srgb8(np.where(mask[..., None], e["img"], 0), exposure), interpolation="nearest")
         axes[0][j].set_title(f"{title}\n{e['setting']}, {e['variant']}\n{p.median_ms:.1f} ms, {p.psnr_db:.1f} dB, "
                              f"FLIP {p.mean_flip:.4f}", fontsize=6)
-        axes[1][j].imshow(e["flip"], cmap="magma", vmin=0, vmax=1, interpolation="nearest")
-        axes[1][j].set_title(f"HDR-FLIP (mean {p.mean_flip:.4f})", fontsize=7)
+        axes[1][j].imshow(e["flip"], cmap="magma", vmin=0, vmax=vmax, interpolation="nearest")
+        axes[1][j].set_title(f"HDR-FLIP (mean {p.mean_flip:.4f}), 0..{vmax:.2f}", fontsize=7)
     same = pairs[1][1] if len(pairs) > 1 else None
     if same is not None:
         d = np.where(mask, same["flip"] - pairs[0][1]["flip"], 0.0)
@@ -1050,6 +1109,9 @@ def report(result: dict) -> str:
                  f"{lk} {r['spp']} spp ({'cached' if r['cached'] else 'rendered'}, own noise {r['noise_psnr_db']:.1f} dB, "
                  f"penumbra {_fmt(r['noise_psnr_penumbra_db'])} dB)" for lk, r in result["reference"].items()),
              f"errors on {result['interior_pixels']} interior pixels, penumbra figures on {result['penumbra_pixels']} of them"]
+    if result.get("dynamo_fallbacks"):
+        lines.append(f"WARNING: {len(result['dynamo_fallbacks'])} kernel(s) hit torch's recompile limit and ran eagerly from: "
+                     + "; ".join(f["while"] for f in result["dynamo_fallbacks"]))
     if result["unsupported"]:
         why = sorted({u["reason"] for u in result["unsupported"]})
         lines.append(f"skipped {len(result['unsupported'])} (setting, variant) combinations the renderer does not offer: "

@@ -83,6 +83,7 @@ def test_outputs_and_structure(runs):
     assert doc["pictures"] == ["estimators_bathroom-small-tiny_base.png"]
     assert (out / "estimators.csv").read_text().count("\n") == 1 + len(doc["points"])
     assert "mc front" in (out / "estimators.txt").read_text()
+    assert doc["dynamo_fallbacks"] == [] and doc["recompile_limit"] >= 8
     env = doc["environment"]
     assert len(env["load_avg_start"]) == 3 and len(env["load_avg_end"]) == 3 and isinstance(env["nice"], int)
     # "1" and "default" resolve to counts; one timing per distinct count
